@@ -1,0 +1,1 @@
+"""Geometry: shapes, frames and transforms (pure functions on arrays)."""
