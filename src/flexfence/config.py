@@ -270,24 +270,30 @@ def _key_lines(text: str) -> dict[tuple[str | int, ...], int]:
     return lines
 
 
-def locate(text: str, loc: tuple[str | int, ...]) -> int | None:
-    """Line of the deepest known prefix of key path ``loc`` in TOML ``text``, or None."""
-    lines = _key_lines(text)
-    for end in range(len(loc), 0, -1):
-        line = lines.get(tuple(loc[:end]))
-        if line is not None:
-            return line
-    return None
+def _clean_loc(loc: tuple[str | int, ...], lines: dict[tuple[str | int, ...], int]) -> tuple[str | int, ...]:
+    """Drop the parts pydantic adds that are not keys (union member tags such as ``walk``)."""
+    prefixes = {key[:n] for key in lines for n in range(1, len(key) + 1)}
+    cleaned: tuple[str | int, ...] = ()
+    for i, part in enumerate(loc):
+        candidate = (*cleaned, part)
+        if isinstance(part, str) and candidate not in prefixes and i + 1 < len(loc):
+            if (*cleaned, loc[i + 1]) in prefixes or part.startswith("function"):
+                continue
+        cleaned = candidate
+    return cleaned
 
 
 def format_validation_error(error: ValidationError, text: str, source: str) -> str:
     """One line per problem: ``source:line: key.path: message``."""
+    lines = _key_lines(text)
     messages = []
     for problem in error.errors():
-        loc = tuple(problem["loc"])
-        # Union tags add a member name to the path; drop parts that are not keys.
-        key_path = tuple(p for p in loc if isinstance(p, int) or not str(p).startswith("function"))
-        line = locate(text, key_path)
+        key_path = _clean_loc(tuple(problem["loc"]), lines)
+        line = None
+        for end in range(len(key_path), 0, -1):
+            line = lines.get(tuple(key_path[:end]))
+            if line is not None:
+                break
         where = f"{source}:{line}" if line is not None else source
         dotted = ".".join(str(p) for p in key_path) or "(top level)"
         messages.append(f"{where}: {dotted}: {problem['msg']}")
