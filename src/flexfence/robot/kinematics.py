@@ -1,0 +1,847 @@
+"""Kinematics of a 6-axis jointed arm with a spherical wrist (Thesis 3.1).
+
+The model is in the size class of the thesis robot, a Reis RV30-16 (16 kg
+payload, TCP speed up to 4 m/s). The real RV30-16 DH parameters are not in the
+thesis, so the geometry below is a plausible stand-in of the same layout
+(shoulder offset, elbow offset, spherical wrist).
+
+Frames
+------
+Robot base frame: origin at the base centre **on the floor**, z up, x forward,
+y left. All lengths in metres, all angles in radians.
+
+Standard Denavit-Hartenberg table of :func:`default_arm` (``A_i = Rz(theta_i)
+Tz(d_i) Tx(a_i) Rx(alpha_i)`` with ``theta_i = q_i + theta_offset_i``)::
+
+    axis  a [m]   alpha [rad]  d [m]   theta offset [rad]  limits [deg]   speed [deg/s]
+    1     0.20    -pi/2        0.65    0                   -170 .. +170   150
+    2     0.60     0           0       -pi/2               -80  .. +150   150
+    3     0.12    -pi/2        0       0                   -175 .. +70    160
+    4     0        +pi/2       0.62    0                   -190 .. +190   300
+    5     0        -pi/2       0       0                   -125 .. +125   300
+    6     0        0           0.14    0                   -360 .. +360   450
+
+At ``q = 0`` the upper arm stands vertical, the forearm points forward
+(+x) and the flange z axis points forward: the flange is at
+``(a1 + d4 + d6, 0, d1 + a2 + a3) = (0.96, 0, 1.37)`` m. Positive ``q2`` leans
+the upper arm forward, positive ``q3`` turns the forearm down, positive ``q5``
+tilts the flange down. Reach from axis 1 is about
+``a1 + a2 + hypot(a3, d4) + d6 = 1.57`` m.
+
+Configurations (Thesis 3.1): *right/left* arm (axis 2 on the side of the
+target, or axis 1 turned by 180 deg and the arm bent over backwards),
+*upper/lower* arm (joint 3 above or below the line from joint 2 to the wrist
+centre, seen along the reaching direction), *no-flip/flip* wrist
+(``sin(theta5) >= 0`` or ``< 0``). ``q = 0`` is the upper right arm of
+Thesis Figure 6.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation, Slerp
+
+from flexfence.geometry.capsules import Capsule
+
+FloatArray = NDArray[np.float64]
+Shoulder = Literal["right", "left"]
+Elbow = Literal["upper", "lower"]
+Wrist = Literal["flip", "no-flip"]
+
+N_AXES = 6
+CAPSULE_NAMES: tuple[str, ...] = ("base", "shoulder", "upper_arm", "forearm", "wrist", "tool")
+"""Names of :func:`link_capsules`, in order; ``ArmModel.link_radius_m`` follows this order."""
+
+_TWO_PI = 2.0 * math.pi
+_HALF_PI = 0.5 * math.pi
+# Below this |sin| a branch angle is arbitrary (axis 1 or axes 4/6 collinear) and the hint is used.
+_DEGENERATE = 1e-9
+_DH_ALPHA = (-_HALF_PI, 0.0, -_HALF_PI, _HALF_PI, -_HALF_PI, 0.0)
+
+
+def _tuple6(name: str, values: tuple[float, ...]) -> None:
+    if len(values) != N_AXES:
+        raise ValueError(f"{name} needs {N_AXES} values, got {len(values)}")
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """Geometry and limits of a 6-axis arm with a spherical wrist (Thesis 3.1).
+
+    Attributes
+    ----------
+    dh_a_m, dh_alpha_rad, dh_d_m, dh_theta_offset_rad:
+        Standard DH parameters, 6 floats each (metres / radians). The analytic
+        inverse needs the layout of the module table: ``alpha = (-pi/2, 0,
+        -pi/2, pi/2, -pi/2, 0)``, ``a4 = a5 = a6 = 0`` and ``d2 = d3 = d5 = 0``.
+    joint_min_rad, joint_max_rad:
+        Joint limits, 6 floats each, radians.
+    max_joint_speed_rad_s, max_joint_accel_rad_s2:
+        Per-axis speed (rad/s) and acceleration (rad/s^2) limits, positive.
+    link_radius_m:
+        One radius (metres) per capsule of :func:`link_capsules`, in
+        :data:`CAPSULE_NAMES` order; entry 0 (the base) equals ``base_radius_m``.
+    base_radius_m, base_height_m:
+        The fixed base cylinder standing on the floor around axis 1, metres.
+    tool_offset_m:
+        TCP position in the flange frame (frame 6), metres; the TCP has the
+        flange's orientation.
+    """
+
+    dh_a_m: tuple[float, ...]
+    dh_alpha_rad: tuple[float, ...]
+    dh_d_m: tuple[float, ...]
+    dh_theta_offset_rad: tuple[float, ...]
+    joint_min_rad: tuple[float, ...]
+    joint_max_rad: tuple[float, ...]
+    max_joint_speed_rad_s: tuple[float, ...]
+    max_joint_accel_rad_s2: tuple[float, ...]
+    link_radius_m: tuple[float, ...]
+    base_radius_m: float
+    base_height_m: float
+    tool_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "dh_a_m",
+            "dh_alpha_rad",
+            "dh_d_m",
+            "dh_theta_offset_rad",
+            "joint_min_rad",
+            "joint_max_rad",
+            "max_joint_speed_rad_s",
+            "max_joint_accel_rad_s2",
+        ):
+            _tuple6(name, getattr(self, name))
+        if not np.allclose(self.dh_alpha_rad, _DH_ALPHA, atol=1e-12):
+            raise ValueError(f"dh_alpha_rad must be {_DH_ALPHA} for the analytic inverse")
+        a, d = self.dh_a_m, self.dh_d_m
+        if a[3] != 0.0 or a[4] != 0.0 or a[5] != 0.0 or d[1] != 0.0 or d[2] != 0.0 or d[4] != 0:
+            raise ValueError("a4, a5, a6, d2, d3 and d5 must be 0 (spherical wrist, planar arm)")
+        if any(lo >= hi for lo, hi in zip(self.joint_min_rad, self.joint_max_rad, strict=True)):
+            raise ValueError("every joint_min_rad must be below its joint_max_rad")
+        if min(self.max_joint_speed_rad_s) <= 0 or min(self.max_joint_accel_rad_s2) <= 0:
+            raise ValueError("joint speed and acceleration limits must be positive")
+        if len(self.link_radius_m) != len(CAPSULE_NAMES):
+            raise ValueError(
+                f"link_radius_m needs {len(CAPSULE_NAMES)} values {CAPSULE_NAMES}, "
+                f"got {len(self.link_radius_m)}"
+            )
+        if self.link_radius_m[0] != self.base_radius_m:
+            raise ValueError("link_radius_m[0] (base capsule) must equal base_radius_m")
+        if self.base_height_m < 2.0 * self.base_radius_m:
+            raise ValueError("base_height_m must be at least 2 * base_radius_m")
+        if len(self.tool_offset_m) != 3:
+            raise ValueError(f"tool_offset_m needs 3 values, got {len(self.tool_offset_m)}")
+
+
+def default_arm() -> ArmModel:
+    """The RV30-16-sized arm of the module table (Thesis 3.1).
+
+    >>> arm = default_arm()
+    >>> arm.dh_d_m[0], arm.dh_a_m[1]
+    (0.65, 0.6)
+    """
+    deg = math.radians
+    return ArmModel(
+        dh_a_m=(0.20, 0.60, 0.12, 0.0, 0.0, 0.0),
+        dh_alpha_rad=_DH_ALPHA,
+        dh_d_m=(0.65, 0.0, 0.0, 0.62, 0.0, 0.14),
+        dh_theta_offset_rad=(0.0, -_HALF_PI, 0.0, 0.0, 0.0, 0.0),
+        joint_min_rad=(deg(-170), deg(-80), deg(-175), deg(-190), deg(-125), deg(-360)),
+        joint_max_rad=(deg(170), deg(150), deg(70), deg(190), deg(125), deg(360)),
+        max_joint_speed_rad_s=(deg(150), deg(150), deg(160), deg(300), deg(300), deg(450)),
+        max_joint_accel_rad_s2=(8.0, 8.0, 10.0, 20.0, 20.0, 30.0),
+        link_radius_m=(0.25, 0.18, 0.15, 0.13, 0.08, 0.06),
+        base_radius_m=0.25,
+        base_height_m=0.55,
+    )
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _as_q(q_rad: ArrayLike, name: str = "q_rad") -> FloatArray:
+    q = np.asarray(q_rad, dtype=np.float64)
+    if q.shape != (N_AXES,):
+        raise ValueError(f"{name} must have shape ({N_AXES},), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"{name} must be finite, got {q}")
+    return q
+
+
+def _as_pose(T: ArrayLike, name: str = "T_base_tcp") -> FloatArray:
+    pose = np.asarray(T, dtype=np.float64)
+    if pose.shape != (4, 4):
+        raise ValueError(f"{name} must have shape (4, 4), got {pose.shape}")
+    R = pose[:3, :3]
+    if not np.all(np.isfinite(pose)) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6):
+        raise ValueError(f"{name} must be a finite rigid transform (orthonormal rotation)")
+    if np.linalg.det(R) < 0:
+        raise ValueError(f"{name} rotation must be proper (det +1)")
+    return pose
+
+
+# --------------------------------------------------------------------------- forward
+
+
+def _dh(a: float, alpha: float, d: float, theta: float) -> FloatArray:
+    ct, st = math.cos(theta), math.sin(theta)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def _tool(arm: ArmModel) -> FloatArray:
+    T = np.eye(4)
+    T[:3, 3] = arm.tool_offset_m
+    return T
+
+
+def _frames(arm: ArmModel, q: FloatArray) -> FloatArray:
+    out = np.empty((N_AXES + 1, 4, 4))
+    out[0] = np.eye(4)
+    for i in range(N_AXES):
+        theta = q[i] + arm.dh_theta_offset_rad[i]
+        A = _dh(arm.dh_a_m[i], arm.dh_alpha_rad[i], arm.dh_d_m[i], theta)
+        out[i + 1] = out[i] @ A
+    return out
+
+
+def joint_frames(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
+    """DH frames of all links (Thesis 3.1, forward kinematics).
+
+    Parameters
+    ----------
+    arm:
+        The arm model.
+    q_rad:
+        Joint angles, shape (6,), radians.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 (7, 4, 4): ``T_base_frame_i`` for i = 0 (the base frame,
+        identity) to 6 (the flange, **without** the tool offset). Origins in
+        metres. Frame ``i`` rotates about its z axis with joint ``i + 1``.
+
+    >>> frames = joint_frames(default_arm(), np.zeros(6))
+    >>> frames.shape, (np.round(frames[4, :3, 3], 3) + 0.0).tolist()
+    ((7, 4, 4), [0.82, 0.0, 1.37])
+    """
+    return _frames(arm, _as_q(q_rad))
+
+
+def forward(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
+    """Forward kinematics: pose of the TCP in the base frame (Thesis 3.1).
+
+    Parameters
+    ----------
+    arm:
+        The arm model.
+    q_rad:
+        Joint angles, shape (6,), radians.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``T_base_tcp``, float64 (4, 4), translation in metres.
+
+    >>> T = forward(default_arm(), np.zeros(6))
+    >>> (np.round(T[:3, 3], 3) + 0.0).tolist(), (np.round(T[:3, 2], 3) + 0.0).tolist()
+    ([0.96, 0.0, 1.37], [1.0, 0.0, 0.0])
+    """
+    return _frames(arm, _as_q(q_rad))[N_AXES] @ _tool(arm)
+
+
+def jacobian(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
+    """Geometric Jacobian at the TCP, expressed in the base frame.
+
+    Parameters
+    ----------
+    arm:
+        The arm model.
+    q_rad:
+        Joint angles, shape (6,), radians.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 (6, 6); rows 0-2 map joint speeds (rad/s) to TCP linear
+        velocity (m/s), rows 3-5 to angular velocity (rad/s).
+
+    >>> J = jacobian(default_arm(), np.zeros(6))
+    >>> (np.round(J[:3, 0], 3) + 0.0).tolist()
+    [0.0, 0.96, 0.0]
+    """
+    frames = _frames(arm, _as_q(q_rad))
+    p_tcp = (frames[N_AXES] @ _tool(arm))[:3, 3]
+    J = np.empty((6, N_AXES))
+    for i in range(N_AXES):
+        z = frames[i, :3, 2]
+        J[:3, i] = np.cross(z, p_tcp - frames[i, :3, 3])
+        J[3:, i] = z
+    return J
+
+
+def tcp_speed_m_s(arm: ArmModel, q_rad: ArrayLike, qd_rad_s: ArrayLike) -> float:
+    """Linear TCP speed in m/s for joint speeds ``qd_rad_s`` (shape (6,), rad/s) at ``q_rad``.
+
+    >>> round(tcp_speed_m_s(default_arm(), np.zeros(6), [1.0, 0, 0, 0, 0, 0]), 6)
+    0.96
+    """
+    qd = _as_q(qd_rad_s, "qd_rad_s")
+    return float(np.linalg.norm(jacobian(arm, q_rad)[:3] @ qd))
+
+
+# --------------------------------------------------------------------------- inverse
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """One inverse-kinematics configuration (Thesis 3.1).
+
+    Attributes
+    ----------
+    q_rad:
+        Joint angles, float64 (6,), radians.
+    shoulder, elbow, wrist:
+        The configuration: right/left arm, upper/lower arm, no-flip/flip.
+    """
+
+    q_rad: FloatArray
+    shoulder: Shoulder
+    elbow: Elbow
+    wrist: Wrist
+
+    @property
+    def label(self) -> tuple[str, str, str]:
+        """``(shoulder, elbow, wrist)``."""
+        return (self.shoulder, self.elbow, self.wrist)
+
+
+def _wrap_pi(angle: FloatArray) -> FloatArray:
+    return (angle + math.pi) % _TWO_PI - math.pi
+
+
+def _fit_limits(arm: ArmModel, q: FloatArray) -> FloatArray | None:
+    """Shift each angle by a multiple of 2 pi into its limits (the one nearest 0); None if none."""
+    out = q.copy()
+    for i in range(N_AXES):
+        lo, hi = arm.joint_min_rad[i], arm.joint_max_rad[i]
+        candidates = [q[i] + k * _TWO_PI for k in (0, -1, 1, -2, 2)]
+        fitting = [c for c in candidates if lo - 1e-12 <= c <= hi + 1e-12]
+        if not fitting:
+            return None
+        out[i] = min(fitting, key=abs)
+    return out
+
+
+def _solve(arm: ArmModel, T: FloatArray, q_hint: FloatArray) -> list[IKSolution]:
+    """All analytic branches, DH-angle wrapped to (-pi, pi]; hint fills degenerate angles."""
+    a1, a2, a3 = arm.dh_a_m[:3]
+    d1, d4, d6 = arm.dh_d_m[0], arm.dh_d_m[3], arm.dh_d_m[5]
+    off = np.asarray(arm.dh_theta_offset_rad)
+    R = T[:3, :3]
+    p_flange = T[:3, 3] - R @ np.asarray(arm.tool_offset_m, dtype=np.float64)
+    wc = p_flange - d6 * R[:, 2]
+
+    link_l = math.hypot(a3, d4)
+    beta = math.atan2(-d4, a3)
+    r = math.hypot(wc[0], wc[1])
+    h = wc[2] - d1
+    theta1_right = math.atan2(wc[1], wc[0]) if r > _DEGENERATE else q_hint[0] + off[0]
+
+    solutions: list[IKSolution] = []
+    shoulders: tuple[Shoulder, Shoulder] = ("right", "left")
+    for shoulder in shoulders:
+        theta1 = theta1_right if shoulder == "right" else theta1_right + math.pi
+        s = (r if shoulder == "right" else -r) - a1
+        dist_sq = s * s + h * h
+        cos_g = (dist_sq - a2 * a2 - link_l * link_l) / (2.0 * a2 * link_l)
+        if abs(cos_g) > 1.0 + 1e-12:
+            continue
+        g = math.acos(min(1.0, max(-1.0, cos_g)))
+        elbows: tuple[Elbow, Elbow] = ("upper", "lower")
+        for elbow in elbows:
+            # Seen along the reaching direction the "upper" elbow lies clockwise of
+            # joint 2 -> wrist centre; the left arm reaches backwards, mirroring the sign.
+            gamma = -g if (elbow == "upper") == (shoulder == "right") else g
+            theta3 = beta - gamma
+            phi2 = math.atan2(h, s) - math.atan2(
+                link_l * math.sin(gamma), a2 + link_l * math.cos(gamma)
+            )
+            theta2 = -phi2
+            q123 = np.array([theta1, theta2, theta3, 0.0, 0.0, 0.0]) - off
+            q123[3:] = 0.0
+            R03 = _frames(arm, q123)[3, :3, :3]
+            R36 = R03.T @ R
+            s5_abs = math.hypot(R36[0, 2], R36[1, 2])
+            wrists: tuple[Wrist, Wrist] = ("no-flip", "flip")
+            for wrist in wrists:
+                sign = 1.0 if wrist == "no-flip" else -1.0
+                theta5 = math.atan2(sign * s5_abs, R36[2, 2])
+                if s5_abs > _DEGENERATE:
+                    theta4 = math.atan2(-sign * R36[1, 2], -sign * R36[0, 2])
+                    theta6 = math.atan2(-sign * R36[2, 1], sign * R36[2, 0])
+                else:
+                    # Axes 4 and 6 collinear: only their sum (or difference) is defined.
+                    theta4 = q_hint[3] + off[3]
+                    M = (
+                        _dh(0.0, arm.dh_alpha_rad[3], 0.0, theta4)
+                        @ _dh(0.0, arm.dh_alpha_rad[4], 0.0, theta5)
+                    )[:3, :3]
+                    X = M.T @ R36
+                    theta6 = math.atan2(X[1, 0], X[0, 0])
+                theta = np.array([theta1, theta2, theta3, theta4, theta5, theta6])
+                q = _wrap_pi(theta - off)
+                solutions.append(IKSolution(q, shoulder, elbow, wrist))
+    return solutions
+
+
+def inverse(
+    arm: ArmModel, T_base_tcp: ArrayLike, *, within_limits: bool = True
+) -> list[IKSolution]:
+    """Analytic inverse kinematics: all configurations reaching a TCP pose (Thesis 3.1).
+
+    Up to 8 configurations: right/left arm x upper/lower arm x no-flip/flip.
+    In a singularity the free angle is set to 0 (axis 1 for the shoulder,
+    axis 4 for the wrist) and coinciding branches are all returned.
+
+    Parameters
+    ----------
+    arm:
+        The arm model.
+    T_base_tcp:
+        Desired TCP pose in the base frame, (4, 4), metres.
+    within_limits:
+        If true, shift each angle by a multiple of 2 pi into its joint range
+        (the representative nearest 0) and drop configurations that do not
+        fit. If false, every angle is wrapped to [-pi, pi) and nothing is dropped.
+
+    Returns
+    -------
+    list of IKSolution
+        Empty if the pose is out of reach.
+
+    >>> arm = default_arm()
+    >>> q = np.array([0.3, 0.2, -0.4, 0.5, 0.7, -0.2])
+    >>> sols = inverse(arm, forward(arm, q))
+    >>> any(np.allclose(s.q_rad, q) for s in sols)
+    True
+    """
+    T = _as_pose(T_base_tcp)
+    return _inverse(arm, T, np.zeros(N_AXES), within_limits)
+
+
+def _inverse(
+    arm: ArmModel, T: FloatArray, q_hint: FloatArray, within_limits: bool
+) -> list[IKSolution]:
+    raw = _solve(arm, T, q_hint)
+    if not within_limits:
+        return raw
+    kept = []
+    for sol in raw:
+        q = _fit_limits(arm, sol.q_rad)
+        if q is not None:
+            kept.append(IKSolution(q, sol.shoulder, sol.elbow, sol.wrist))
+    return kept
+
+
+def _nearest_shift(arm: ArmModel, q: FloatArray, q_ref: FloatArray) -> FloatArray:
+    """Per joint, the 2 pi shift of ``q`` inside the limits that is nearest ``q_ref``."""
+    out = q.copy()
+    for i in range(N_AXES):
+        lo, hi = arm.joint_min_rad[i], arm.joint_max_rad[i]
+        candidates = [q[i] + k * _TWO_PI for k in range(-2, 3)]
+        fitting = [c for c in candidates if lo - 1e-12 <= c <= hi + 1e-12]
+        out[i] = min(fitting, key=lambda c: abs(c - q_ref[i]))
+    return out
+
+
+def nearest_solution(
+    arm: ArmModel, T_base_tcp: ArrayLike, q_ref_rad: ArrayLike
+) -> FloatArray | None:
+    """The in-limit IK solution closest to ``q_ref_rad`` (for continuous linear motion).
+
+    Distance is the Euclidean norm of the joint difference; angles are taken
+    at the 2 pi shift nearest the reference, and in a singularity the free
+    angle keeps its reference value (Thesis 3.1).
+
+    Parameters
+    ----------
+    arm:
+        The arm model.
+    T_base_tcp:
+        Desired TCP pose, (4, 4), metres.
+    q_ref_rad:
+        Reference joint angles, shape (6,), radians.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        float64 (6,) radians, or None when no in-limit solution exists.
+
+    >>> arm = default_arm()
+    >>> q = np.array([0.3, 0.2, -0.4, 0.5, 0.7, -0.2])
+    >>> bool(np.allclose(nearest_solution(arm, forward(arm, q), q + 0.01), q))
+    True
+    """
+    T = _as_pose(T_base_tcp)
+    q_ref = _as_q(q_ref_rad, "q_ref_rad")
+    best: FloatArray | None = None
+    best_dist = math.inf
+    for sol in _inverse(arm, T, q_ref, within_limits=True):
+        q = _nearest_shift(arm, sol.q_rad, q_ref)
+        dist = float(np.linalg.norm(q - q_ref))
+        if dist < best_dist:
+            best, best_dist = q, dist
+    return best
+
+
+def singularities(arm: ArmModel, q_rad: ArrayLike, tol: float = 1e-3) -> list[str]:
+    """Names of the singularities the arm is in, or near, at ``q_rad`` (Thesis 3.1).
+
+    Parameters
+    ----------
+    arm:
+        The arm model.
+    q_rad:
+        Joint angles, shape (6,), radians.
+    tol:
+        Tolerance: on ``|sin|`` of the angles for "wrist" and "elbow", and in
+        metres on the wrist-centre distance to axis 1 for "shoulder".
+
+    Returns
+    -------
+    list of str
+        A subset of ``["shoulder", "elbow", "wrist"]``: "wrist" when axes 4 and
+        6 are collinear (``sin theta5 ~ 0``), "shoulder" when the wrist centre
+        is on axis 1, "elbow" when the arm is stretched (or folded): joint 2,
+        joint 3 and the wrist centre in a line.
+
+    >>> singularities(default_arm(), np.zeros(6))
+    ['wrist']
+    """
+    q = _as_q(q_rad)
+    theta = q + np.asarray(arm.dh_theta_offset_rad)
+    frames = _frames(arm, q)
+    found = []
+    wc = frames[4, :3, 3]
+    if math.hypot(wc[0], wc[1]) < tol:
+        found.append("shoulder")
+    beta = math.atan2(-arm.dh_d_m[3], arm.dh_a_m[2])
+    if abs(math.sin(beta - theta[2])) < tol:
+        found.append("elbow")
+    if abs(math.sin(theta[4])) < tol:
+        found.append("wrist")
+    return found
+
+
+# --------------------------------------------------------------------------- capsules
+
+
+def link_capsules(arm: ArmModel, q_rad: ArrayLike) -> list[Capsule]:
+    """Capsules enclosing the robot at ``q_rad``, in the base frame (metres).
+
+    Order and names are :data:`CAPSULE_NAMES`: the fixed base cylinder
+    standing on the floor, the shoulder column (axis 1 to joint 2), upper arm
+    (joint 2 to joint 3), forearm (frame 3 origin to wrist centre; the short
+    elbow offset is inside the upper-arm capsule), wrist (wrist centre to
+    flange) and tool (flange to TCP; a sphere when the tool offset is 0).
+    Radii are ``arm.link_radius_m``.
+
+    >>> caps = link_capsules(default_arm(), np.zeros(6))
+    >>> [c.name for c in caps][:3], float(caps[0].a_m[2] - caps[0].radius_m)
+    (['base', 'shoulder', 'upper_arm'], 0.0)
+    """
+    frames = _frames(arm, _as_q(q_rad))
+    origin = frames[:, :3, 3]
+    tcp = (frames[N_AXES] @ _tool(arm))[:3, 3]
+    r_base = arm.base_radius_m
+    base_bottom = np.array([0.0, 0.0, r_base])
+    base_top = np.array([0.0, 0.0, arm.base_height_m - r_base])
+    column_bottom = np.array([0.0, 0.0, arm.base_height_m])
+    segments = [
+        (base_bottom, base_top),
+        (column_bottom, origin[1]),
+        (origin[1], origin[2]),
+        (origin[3], origin[4]),
+        (origin[4], origin[6]),
+        (origin[6], tcp),
+    ]
+    return [
+        Capsule(a.copy(), b.copy(), float(radius), name)
+        for (a, b), radius, name in zip(segments, arm.link_radius_m, CAPSULE_NAMES, strict=True)
+    ]
+
+
+# --------------------------------------------------------------------------- PTP motion
+
+
+def _trapezoid_time(distance: FloatArray, speed: FloatArray, accel: FloatArray) -> FloatArray:
+    """Fastest time of a rest-to-rest trapezoidal (or triangular) profile per axis."""
+    triangular = distance < speed * speed / accel
+    return np.where(triangular, 2.0 * np.sqrt(distance / accel), distance / speed + speed / accel)
+
+
+@dataclass(frozen=True)
+class PtpMotion:
+    """Synchronised point-to-point joint motion (Thesis eq. 1).
+
+    Every axis runs its own fastest trapezoidal profile slowed down in time by
+    its factor ``f(n) = t_fastest(n) / max_i t_fastest(i)``: its speed is
+    ``f(n)`` times, its acceleration ``f(n)**2`` times that of the fastest
+    profile, so all axes start and arrive together at ``duration_s``.
+
+    Attributes
+    ----------
+    q_start_rad, q_goal_rad:
+        float64 (6,), radians.
+    duration_s:
+        Common motion time in seconds (the slowest axis's fastest time).
+    speed_factors:
+        float64 (6,), ``f(n)`` of Thesis eq. 1 (0 for an axis that does not move).
+    fastest_times_s:
+        float64 (6,), each axis's fastest time ``t_end(n) - t_start(n)``, seconds.
+    speed_limit_rad_s, accel_limit_rad_s2:
+        float64 (6,), the per-axis limits the fastest profiles use.
+    """
+
+    q_start_rad: FloatArray
+    q_goal_rad: FloatArray
+    duration_s: float
+    speed_factors: FloatArray
+    fastest_times_s: FloatArray
+    speed_limit_rad_s: FloatArray
+    accel_limit_rad_s2: FloatArray
+
+    def _fastest(self, t_s: float) -> tuple[FloatArray, FloatArray]:
+        """Distance travelled (rad, >= 0) and speed (rad/s) of each fastest profile."""
+        dist = np.abs(self.q_goal_rad - self.q_start_rad)
+        tau = np.clip(float(t_s) * self.speed_factors, 0.0, self.fastest_times_s)
+        a, v, tn = self.accel_limit_rad_s2, self.speed_limit_rad_s, self.fastest_times_s
+        t_acc = np.minimum(v / a, np.sqrt(dist / a))
+        v_peak = a * t_acc
+        t_dec = tn - t_acc
+        s = np.where(
+            tau < t_acc,
+            0.5 * a * tau**2,
+            np.where(
+                tau < t_dec,
+                0.5 * a * t_acc**2 + v_peak * (tau - t_acc),
+                dist - 0.5 * a * (tn - tau) ** 2,
+            ),
+        )
+        speed = np.where(tau < t_acc, a * tau, np.where(tau < t_dec, v_peak, a * (tn - tau)))
+        return np.clip(s, 0.0, dist), np.maximum(speed, 0.0)
+
+    def position_at(self, t_s: float) -> FloatArray:
+        """Joint angles, float64 (6,) radians, at ``t_s`` seconds after the start (clamped).
+
+        >>> m = plan_ptp(default_arm(), np.zeros(6), np.full(6, 0.5))
+        >>> bool(np.allclose(m.position_at(m.duration_s), 0.5))
+        True
+        """
+        if t_s >= self.duration_s:
+            return self.q_goal_rad.copy()
+        s, _ = self._fastest(t_s)
+        return self.q_start_rad + np.sign(self.q_goal_rad - self.q_start_rad) * s
+
+    def velocity_at(self, t_s: float) -> FloatArray:
+        """Joint speeds, float64 (6,) rad/s, at ``t_s`` seconds (0 outside the motion)."""
+        if t_s <= 0.0 or t_s >= self.duration_s:
+            return np.zeros(N_AXES)
+        _, speed = self._fastest(t_s)
+        return np.sign(self.q_goal_rad - self.q_start_rad) * self.speed_factors * speed
+
+
+def plan_ptp(
+    arm: ArmModel, q_start: ArrayLike, q_goal: ArrayLike, speed_fraction: float = 1.0
+) -> PtpMotion:
+    """Plan a synchronised point-to-point motion (Thesis eq. 1).
+
+    Each axis's fastest time follows from a trapezoidal profile at
+    ``speed_fraction`` times its speed limit and its full acceleration limit;
+    the slowest axis sets the duration and every axis ``n`` runs at
+    ``f(n) = t(n) / max_i t(i)`` of its own fastest profile, so all arrive
+    together.
+
+    Parameters
+    ----------
+    arm:
+        The arm model (limits).
+    q_start, q_goal:
+        Joint angles, shape (6,), radians; both within the joint limits.
+    speed_fraction:
+        Override in (0, 1] applied to the joint speed limits.
+
+    Returns
+    -------
+    PtpMotion
+
+    >>> m = plan_ptp(default_arm(), np.zeros(6), [1.0, 0, 0, 0, 0, 0])
+    >>> round(m.duration_s, 3), m.speed_factors.tolist()
+    (0.709, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    """
+    q0 = _as_q(q_start, "q_start")
+    q1 = _as_q(q_goal, "q_goal")
+    if not 0.0 < speed_fraction <= 1.0:
+        raise ValueError(f"speed_fraction must be in (0, 1], got {speed_fraction}")
+    lo, hi = np.asarray(arm.joint_min_rad), np.asarray(arm.joint_max_rad)
+    for name, q in (("q_start", q0), ("q_goal", q1)):
+        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
+            raise ValueError(f"{name} is outside the joint limits: {q}")
+    speed = speed_fraction * np.asarray(arm.max_joint_speed_rad_s, dtype=np.float64)
+    accel = np.asarray(arm.max_joint_accel_rad_s2, dtype=np.float64)
+    times = _trapezoid_time(np.abs(q1 - q0), speed, accel)
+    t_max = float(times.max())
+    factors = times / t_max if t_max > 0.0 else np.zeros(N_AXES)
+    return PtpMotion(q0.copy(), q1.copy(), t_max, factors, times, speed, accel)
+
+
+# --------------------------------------------------------------------------- linear motion
+
+
+@dataclass(frozen=True)
+class LinearMotion:
+    """A joint path along a straight TCP line (Thesis 3.1), with timing.
+
+    Attributes
+    ----------
+    q_path_rad:
+        float64 (N, 6), joint angles at the samples, radians.
+    times_s:
+        float64 (N,), increasing sample times from 0, seconds.
+    tcp_path_m:
+        float64 (N, 3), the commanded TCP positions on the line, metres.
+    """
+
+    q_path_rad: FloatArray
+    times_s: FloatArray
+    tcp_path_m: FloatArray
+
+    @property
+    def duration_s(self) -> float:
+        """Total time in seconds."""
+        return float(self.times_s[-1])
+
+    def position_at(self, t_s: float) -> FloatArray:
+        """Joint angles, float64 (6,) radians, at ``t_s`` by linear interpolation (clamped)."""
+        return np.array(
+            [np.interp(t_s, self.times_s, self.q_path_rad[:, i]) for i in range(N_AXES)]
+        )
+
+
+def plan_linear(
+    arm: ArmModel,
+    q_start: ArrayLike,
+    T_goal: ArrayLike,
+    *,
+    step_m: float = 0.005,
+    step_rad: float = 0.01,
+    speed_m_s: float = 0.25,
+    angular_speed_rad_s: float = 1.0,
+    max_joint_step_rad: float = 0.2,
+) -> LinearMotion:
+    """Plan a straight-line TCP motion from ``forward(arm, q_start)`` to ``T_goal`` (Thesis 3.1).
+
+    The line is cut into small steps (position linear, orientation by
+    quaternion slerp) and each step solved by :func:`nearest_solution` from the
+    previous joint angles. The robot would have to stop where the line leaves
+    the workspace or passes a singularity that needs a configuration change,
+    so those raise.
+
+    Sample times keep the TCP at ``speed_m_s`` (and rotation at
+    ``angular_speed_rad_s``), slowed down wherever a joint would exceed its
+    speed limit; speed jumps at start and end (no ramp).
+
+    Parameters
+    ----------
+    arm:
+        The arm model.
+    q_start:
+        Start joint angles, shape (6,), radians.
+    T_goal:
+        Goal TCP pose in the base frame, (4, 4), metres.
+    step_m, step_rad:
+        Largest translation (m) and rotation (rad) between samples.
+    speed_m_s, angular_speed_rad_s:
+        TCP linear speed (m/s; the 250 mm/s of the thesis's adjusting mode by
+        default) and angular speed (rad/s).
+    max_joint_step_rad:
+        Largest joint change between samples before the path counts as a jump
+        through a singularity or configuration change.
+
+    Returns
+    -------
+    LinearMotion
+
+    Raises
+    ------
+    ValueError
+        On bad shapes, an unreachable goal or path point, or a joint jump.
+    """
+    q0 = _as_q(q_start, "q_start")
+    T1 = _as_pose(T_goal, "T_goal")
+    for name, value in (
+        ("step_m", step_m),
+        ("step_rad", step_rad),
+        ("speed_m_s", speed_m_s),
+        ("angular_speed_rad_s", angular_speed_rad_s),
+        ("max_joint_step_rad", max_joint_step_rad),
+    ):
+        if not value > 0.0:
+            raise ValueError(f"{name} must be positive, got {value}")
+    if not _inverse(arm, T1, q0, within_limits=True):
+        raise ValueError(f"goal pose is unreachable within the joint limits: {T1[:3, 3]} m")
+    T0 = forward(arm, q0)
+    p0, p1 = T0[:3, 3], T1[:3, 3]
+    rotations = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
+    length_m = float(np.linalg.norm(p1 - p0))
+    angle_rad = float((rotations[0].inv() * rotations[1]).magnitude())
+    n_steps = max(1, math.ceil(length_m / step_m), math.ceil(angle_rad / step_rad))
+    u = np.linspace(0.0, 1.0, n_steps + 1)
+    positions = p0 + u[:, None] * (p1 - p0)
+    orientations = Slerp([0.0, 1.0], rotations)(u).as_matrix()
+
+    vmax = np.asarray(arm.max_joint_speed_rad_s)
+    q_path = np.empty((n_steps + 1, N_AXES))
+    q_path[0] = q0
+    times = np.zeros(n_steps + 1)
+    dt_cart = max(length_m / speed_m_s, angle_rad / angular_speed_rad_s) / n_steps
+    for k in range(1, n_steps + 1):
+        T = np.eye(4)
+        T[:3, :3] = orientations[k]
+        T[:3, 3] = positions[k]
+        q = nearest_solution(arm, T, q_path[k - 1])
+        if q is None:
+            raise ValueError(
+                f"linear path leaves the reachable workspace at {positions[k].round(4)} m "
+                f"(sample {k} of {n_steps})"
+            )
+        dq = np.abs(q - q_path[k - 1])
+        if dq.max() > max_joint_step_rad:
+            near = sorted(
+                set(singularities(arm, q_path[k - 1], tol=0.05) + singularities(arm, q, tol=0.05))
+            ) or ["none"]
+            raise ValueError(
+                f"linear path needs a joint jump of {dq.max():.3f} rad on axis "
+                f"{int(dq.argmax()) + 1} at {positions[k].round(4)} m (sample {k} of "
+                f"{n_steps}; singularities near: {', '.join(near)}): the robot would have to "
+                "stop and change configuration"
+            )
+        q_path[k] = q
+        times[k] = times[k - 1] + max(dt_cart, float((dq / vmax).max()))
+    return LinearMotion(q_path, times, positions)

@@ -1,0 +1,421 @@
+"""Tests of flexfence.robot.kinematics (Thesis 3.1 and eq. 1)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from flexfence.robot.kinematics import (
+    CAPSULE_NAMES,
+    ArmModel,
+    LinearMotion,
+    default_arm,
+    forward,
+    inverse,
+    jacobian,
+    joint_frames,
+    link_capsules,
+    nearest_solution,
+    plan_linear,
+    plan_ptp,
+    singularities,
+    tcp_speed_m_s,
+)
+
+ARM = default_arm()
+LO = np.asarray(ARM.joint_min_rad)
+HI = np.asarray(ARM.joint_max_rad)
+GENERIC_Q = np.array([0.3, -0.3, 0.5, 0.5, 0.7, -0.2])
+
+
+def q_in_limits() -> st.SearchStrategy[np.ndarray]:
+    return st.tuples(
+        *[st.floats(lo, hi, allow_nan=False) for lo, hi in zip(LO, HI, strict=True)]
+    ).map(lambda t: np.array(t, dtype=np.float64))
+
+
+def angle_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.abs((a - b + math.pi) % (2 * math.pi) - math.pi)
+
+
+# --------------------------------------------------------------------------- forward
+
+
+def test_zero_pose_matches_dh_table() -> None:
+    T = forward(ARM, np.zeros(6))
+    np.testing.assert_allclose(T[:3, 3], [0.96, 0.0, 1.37], atol=1e-12)
+    np.testing.assert_allclose(T[:3, 2], [1.0, 0.0, 0.0], atol=1e-12)
+    frames = joint_frames(ARM, np.zeros(6))
+    assert frames.shape == (7, 4, 4)
+    np.testing.assert_allclose(frames[0], np.eye(4))
+    np.testing.assert_allclose(frames[1, :3, 3], [0.2, 0.0, 0.65], atol=1e-12)
+    np.testing.assert_allclose(frames[6], T, atol=1e-12)  # no tool: flange == TCP
+
+
+def test_tool_offset_is_in_flange_frame() -> None:
+    arm = ArmModel(**{**ARM.__dict__, "tool_offset_m": (0.0, 0.0, 0.1)})
+    T = forward(arm, GENERIC_Q)
+    flange = joint_frames(arm, GENERIC_Q)[6]
+    np.testing.assert_allclose(T[:3, 3], flange[:3, 3] + 0.1 * flange[:3, 2], atol=1e-12)
+    for sol in inverse(arm, T, within_limits=False):
+        np.testing.assert_allclose(forward(arm, sol.q_rad), T, atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [np.zeros(5), np.zeros((6, 1)), np.zeros(7)])
+def test_bad_joint_shape_raises(bad: np.ndarray) -> None:
+    with pytest.raises(ValueError, match=r"\(6,\).*" + re_shape(bad.shape)):
+        forward(ARM, bad)
+
+
+def re_shape(shape: tuple[int, ...]) -> str:
+    return str(shape).replace("(", r"\(").replace(")", r"\)")
+
+
+def test_bad_pose_shape_raises() -> None:
+    with pytest.raises(ValueError, match=r"\(4, 4\).*\(3, 3\)"):
+        inverse(ARM, np.eye(3))
+    with pytest.raises(ValueError, match="orthonormal"):
+        inverse(ARM, np.diag([2.0, 1.0, 1.0, 1.0]))
+
+
+def test_arm_model_validates() -> None:
+    with pytest.raises(ValueError, match="link_radius_m"):
+        ArmModel(**{**ARM.__dict__, "link_radius_m": (0.1, 0.1)})
+    with pytest.raises(ValueError, match="joint_min_rad"):
+        ArmModel(**{**ARM.__dict__, "joint_min_rad": ARM.joint_max_rad})
+
+
+# --------------------------------------------------------------------------- inverse
+
+
+@settings(max_examples=150, deadline=None)
+@given(q=q_in_limits())
+def test_fk_of_every_ik_solution_reproduces_pose(q: np.ndarray) -> None:
+    T = forward(ARM, q)
+    sols = inverse(ARM, T, within_limits=False)
+    assert sols
+    for sol in sols:
+        assert sol.q_rad.shape == (6,)
+        np.testing.assert_allclose(forward(ARM, sol.q_rad), T, atol=1e-6)
+    assume(not singularities(ARM, q, tol=1e-4))
+    assert min(angle_diff(s.q_rad, q).max() for s in sols) < 1e-6
+
+
+@settings(max_examples=150, deadline=None)
+@given(q=q_in_limits())
+def test_in_limit_solutions_respect_limits_and_contain_original(q: np.ndarray) -> None:
+    T = forward(ARM, q)
+    sols = inverse(ARM, T)
+    for sol in sols:
+        assert np.all(sol.q_rad >= LO - 1e-9) and np.all(sol.q_rad <= HI + 1e-9)
+        np.testing.assert_allclose(forward(ARM, sol.q_rad), T, atol=1e-6)
+    assert len({s.label for s in sols}) == len(sols)
+    assume(not singularities(ARM, q, tol=1e-4))
+    assert min(angle_diff(s.q_rad, q).max() for s in sols) < 1e-6
+    q_near = nearest_solution(ARM, T, q)
+    assert q_near is not None
+    np.testing.assert_allclose(q_near, q, atol=1e-6)
+
+
+def test_generic_pose_has_all_eight_distinct_branches() -> None:
+    T = forward(ARM, GENERIC_Q)
+    sols = inverse(ARM, T, within_limits=False)
+    assert len(sols) == 8
+    labels = {s.label for s in sols}
+    assert len(labels) == 8
+    assert labels == {
+        (sh, el, wr)
+        for sh in ("right", "left")
+        for el in ("upper", "lower")
+        for wr in ("no-flip", "flip")
+    }
+    matches = [s for s in sols if angle_diff(s.q_rad, GENERIC_Q).max() < 1e-9]
+    assert [m.label for m in matches] == [("right", "upper", "no-flip")]
+    # Eight genuinely different joint vectors.
+    for i, a in enumerate(sols):
+        for b in sols[i + 1 :]:
+            assert angle_diff(a.q_rad, b.q_rad).max() > 1e-3
+
+
+def test_elbow_labels_are_geometric() -> None:
+    """Upper arm = joint 3 above the line joint 2 -> wrist centre (Thesis 3.1)."""
+    for sol in inverse(ARM, forward(ARM, GENERIC_Q), within_limits=False):
+        frames = joint_frames(ARM, sol.q_rad)
+        j2, j3, wc = frames[1, :3, 3], frames[2, :3, 3], frames[4, :3, 3]
+        d = wc - j2
+        up_in_plane = np.cross(d, np.cross([0.0, 0.0, 1.0], d))
+        foot = j2 + d * (np.dot(j3 - j2, d) / np.dot(d, d))
+        above = float(np.dot(j3 - foot, up_in_plane)) > 0.0
+        assert above == (sol.elbow == "upper")
+
+
+def test_flip_branch_is_axis4_plus_pi() -> None:
+    """Flip: axis 4 turned by 180 deg, axis 5 mirrored, axis 6 turned by 180 deg (Thesis 3.1)."""
+    sols = {s.label: s.q_rad for s in inverse(ARM, forward(ARM, GENERIC_Q), within_limits=False)}
+    no_flip, flip = sols[("right", "upper", "no-flip")], sols[("right", "upper", "flip")]
+    np.testing.assert_allclose(flip[:3], no_flip[:3], atol=1e-9)
+    assert angle_diff(flip[3:4], no_flip[3:4] + math.pi)[0] < 1e-9
+    assert abs(flip[4] + no_flip[4]) < 1e-9
+    assert angle_diff(flip[5:6], no_flip[5:6] + math.pi)[0] < 1e-9
+
+
+def test_unreachable_pose_gives_no_solution() -> None:
+    T = np.eye(4)
+    T[:3, 3] = [3.0, 0.0, 1.0]
+    assert inverse(ARM, T) == []
+    assert inverse(ARM, T, within_limits=False) == []
+    assert nearest_solution(ARM, T, np.zeros(6)) is None
+
+
+def test_solutions_are_wrapped_into_limits() -> None:
+    q = np.array([0.2, 0.1, -0.3, math.radians(185.0), 0.6, math.radians(300.0)])
+    sols = inverse(ARM, forward(ARM, q))
+    original = [s for s in sols if angle_diff(s.q_rad, q).max() < 1e-9]
+    assert len(original) == 1
+    assert np.all(original[0].q_rad >= LO) and np.all(original[0].q_rad <= HI)
+    # nearest_solution picks the 2 pi shift closest to the reference.
+    q_near = nearest_solution(ARM, forward(ARM, q), q)
+    assert q_near is not None
+    np.testing.assert_allclose(q_near, q, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- singularities
+
+
+def test_singularities() -> None:
+    assert singularities(ARM, GENERIC_Q) == []
+    assert "wrist" in singularities(ARM, np.array([0.3, 0.2, -0.4, 0.5, 0.0, -0.2]))
+    stretched = math.atan2(-ARM.dh_d_m[3], ARM.dh_a_m[2])
+    assert "elbow" in singularities(ARM, np.array([0.3, 0.2, stretched, 0.5, 0.7, -0.2]))
+    T = np.eye(4)  # tool pointing up with the wrist centre on axis 1
+    T[:3, 3] = [0.0, 0.0, 1.2 + ARM.dh_d_m[5]]
+    sols = inverse(ARM, T, within_limits=False)
+    assert sols
+    for sol in sols:
+        assert "shoulder" in singularities(ARM, sol.q_rad)
+        np.testing.assert_allclose(forward(ARM, sol.q_rad), T, atol=1e-9)
+
+
+def test_wrist_singular_pose_still_solves() -> None:
+    q = np.array([0.3, 0.2, -0.4, 0.5, 0.0, -0.2])
+    T = forward(ARM, q)
+    for sol in inverse(ARM, T, within_limits=False):
+        np.testing.assert_allclose(forward(ARM, sol.q_rad), T, atol=1e-9)
+    q_near = nearest_solution(ARM, T, q)
+    assert q_near is not None
+    np.testing.assert_allclose(q_near, q, atol=1e-9)  # free axis 4 keeps its reference
+
+
+# --------------------------------------------------------------------------- Jacobian
+
+
+@settings(max_examples=30, deadline=None)
+@given(q=q_in_limits(), qd=st.lists(st.floats(-1, 1), min_size=6, max_size=6))
+def test_jacobian_matches_finite_differences(q: np.ndarray, qd: list[float]) -> None:
+    qd_arr = np.array(qd)
+    h = 1e-6
+    T_plus, T_minus = forward(ARM, q + h * qd_arr), forward(ARM, q - h * qd_arr)
+    v_fd = (T_plus[:3, 3] - T_minus[:3, 3]) / (2 * h)
+    dR = (T_plus[:3, :3] - T_minus[:3, :3]) / (2 * h) @ forward(ARM, q)[:3, :3].T
+    w_fd = np.array([dR[2, 1], dR[0, 2], dR[1, 0]])
+    J = jacobian(ARM, q)
+    np.testing.assert_allclose(J[:3] @ qd_arr, v_fd, atol=1e-6)
+    np.testing.assert_allclose(J[3:] @ qd_arr, w_fd, atol=1e-6)
+    assert tcp_speed_m_s(ARM, q, qd_arr) == pytest.approx(float(np.linalg.norm(v_fd)), abs=1e-6)
+
+
+def test_max_tcp_speed_is_in_the_thesis_class() -> None:
+    """Axis 1 at full speed with the arm stretched forward: TCP about 4 m/s (Thesis 3.1)."""
+    q = np.array([0.0, math.pi / 2, math.atan2(-ARM.dh_d_m[3], ARM.dh_a_m[2]), 0.0, 0.0, 0.0])
+    assert "elbow" in singularities(ARM, q)
+    np.testing.assert_allclose(joint_frames(ARM, q)[4, 2, 3], ARM.dh_d_m[0], atol=1e-12)
+    qd = np.zeros(6)
+    qd[0] = ARM.max_joint_speed_rad_s[0]
+    assert 3.5 < tcp_speed_m_s(ARM, q, qd) < 4.5
+
+
+# --------------------------------------------------------------------------- PTP (eq. 1)
+
+
+def fastest_time(distance: float, speed: float, accel: float) -> float:
+    if distance >= speed**2 / accel:
+        return distance / speed + speed / accel
+    return 2.0 * math.sqrt(distance / accel)
+
+
+@settings(max_examples=60, deadline=None)
+@given(q0=q_in_limits(), q1=q_in_limits(), fraction=st.floats(0.05, 1.0))
+def test_ptp_follows_equation_1(q0: np.ndarray, q1: np.ndarray, fraction: float) -> None:
+    motion = plan_ptp(ARM, q0, q1, speed_fraction=fraction)
+    vmax = fraction * np.asarray(ARM.max_joint_speed_rad_s)
+    amax = np.asarray(ARM.max_joint_accel_rad_s2)
+    times = np.array(
+        [fastest_time(abs(b - a), v, acc) for a, b, v, acc in zip(q0, q1, vmax, amax, strict=True)]
+    )
+    assume(times.max() > 1e-3)
+    assert motion.duration_s == pytest.approx(times.max())
+    np.testing.assert_allclose(motion.speed_factors, times / times.max(), atol=1e-12)
+    assert motion.speed_factors[int(np.argmax(times))] == 1.0
+    np.testing.assert_allclose(motion.position_at(0.0), q0, atol=1e-12)
+    np.testing.assert_allclose(motion.position_at(motion.duration_s), q1, atol=1e-12)
+
+    ts = np.linspace(0.0, motion.duration_s, 201)
+    positions = np.array([motion.position_at(t) for t in ts])
+    velocities = np.array([motion.velocity_at(t) for t in ts])
+    assert np.all(np.abs(velocities) <= vmax + 1e-9)
+    # Monotone travel towards the goal and every moving axis arrives only at the end.
+    direction = np.sign(q1 - q0)
+    assert np.all(np.diff(positions * direction, axis=0) >= -1e-12)
+    moving = np.abs(q1 - q0) > 1e-6
+    late = motion.position_at(0.99 * motion.duration_s)
+    assert np.all(np.abs(late - q1)[moving] > 0.0)
+    # Velocity is the derivative of position; acceleration within limits.
+    dt = 1e-6
+    for t in ts[1:-1:20]:
+        fd = (motion.position_at(t + dt) - motion.position_at(t - dt)) / (2 * dt)
+        np.testing.assert_allclose(motion.velocity_at(t), fd, atol=1e-4)
+    accel = np.diff(velocities, axis=0) / np.diff(ts)[:, None]
+    assert np.all(np.abs(accel) <= amax + 1e-6)
+
+
+def test_ptp_rejects_bad_input() -> None:
+    with pytest.raises(ValueError, match="speed_fraction"):
+        plan_ptp(ARM, np.zeros(6), np.ones(6) * 0.1, speed_fraction=0.0)
+    with pytest.raises(ValueError, match="limits"):
+        plan_ptp(ARM, np.zeros(6), np.full(6, 4.0))
+    with pytest.raises(ValueError, match=r"\(6,\)"):
+        plan_ptp(ARM, np.zeros(5), np.zeros(6))
+
+
+def test_ptp_without_motion() -> None:
+    motion = plan_ptp(ARM, GENERIC_Q, GENERIC_Q)
+    assert motion.duration_s == 0.0
+    np.testing.assert_allclose(motion.position_at(1.0), GENERIC_Q)
+    np.testing.assert_allclose(motion.velocity_at(0.5), np.zeros(6))
+
+
+# --------------------------------------------------------------------------- linear motion
+
+Q_LINEAR_START = np.array([0.1, 0.4, -0.5, 0.3, 1.0, -0.4])
+
+
+def distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    d = b - a
+    t = min(max(float(np.dot(p - a, d) / np.dot(d, d)), 0.0), 1.0)
+    return float(np.linalg.norm(p - (a + t * d)))
+
+
+def linear_goal() -> np.ndarray:
+    T_goal = forward(ARM, Q_LINEAR_START)
+    T_goal[:3, 3] += [0.1, -0.3, -0.25]
+    c, s = math.cos(0.3), math.sin(0.3)
+    T_goal[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ T_goal[:3, :3]
+    return T_goal
+
+
+def test_linear_motion_keeps_tcp_on_line() -> None:
+    T_goal = linear_goal()
+    motion = plan_linear(ARM, Q_LINEAR_START, T_goal)
+    assert isinstance(motion, LinearMotion)
+    a, b = forward(ARM, Q_LINEAR_START)[:3, 3], T_goal[:3, 3]
+    assert motion.q_path_rad.shape == (len(motion.times_s), 6)
+    np.testing.assert_allclose(motion.q_path_rad[0], Q_LINEAR_START)
+    np.testing.assert_allclose(forward(ARM, motion.q_path_rad[-1]), T_goal, atol=1e-9)
+    for q in motion.q_path_rad:
+        assert distance_to_segment(forward(ARM, q)[:3, 3], a, b) < 1e-9
+    # Between samples (interpolated joints) the TCP stays within 1 mm of the line.
+    for t in np.linspace(0.0, motion.duration_s, 997):
+        assert distance_to_segment(forward(ARM, motion.position_at(t))[:3, 3], a, b) < 1e-3
+    # Timing: TCP speed about speed_m_s, joint speed limits kept.
+    dt = np.diff(motion.times_s)
+    assert np.all(dt > 0)
+    step_m = np.linalg.norm(np.diff(motion.tcp_path_m, axis=0), axis=1)
+    assert np.all(step_m / dt <= 0.25 + 1e-9)
+    assert motion.duration_s == pytest.approx(np.linalg.norm(b - a) / 0.25, rel=0.2)
+    joint_speed = np.abs(np.diff(motion.q_path_rad, axis=0)) / dt[:, None]
+    assert np.all(joint_speed <= np.asarray(ARM.max_joint_speed_rad_s) + 1e-9)
+
+
+def test_linear_motion_to_unreachable_goal_raises() -> None:
+    T_goal = forward(ARM, Q_LINEAR_START)
+    T_goal[:3, 3] = [3.0, 0.0, 1.0]
+    with pytest.raises(ValueError, match="unreachable"):
+        plan_linear(ARM, Q_LINEAR_START, T_goal)
+
+
+def rotated_about_axis1(T: np.ndarray, angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    Rz = np.eye(4)
+    Rz[:2, :2] = [[c, -s], [s, c]]
+    return Rz @ T
+
+
+Q_FRONT = np.array([0.0, 0.5, -0.9, 0.0, 1.2, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("angle_deg", "message"),
+    [(100.0, "joint jump"), (160.0, "leaves the reachable workspace")],
+)
+def test_linear_motion_across_the_back_raises(angle_deg: float, message: str) -> None:
+    """Both ends reachable, but the line passes behind axis 1 (Thesis 3.1: the robot stops).
+
+    At +-100 deg the line passes behind the shoulder and the arm would need a
+    configuration change; at +-160 deg it leaves the axis-1 range.
+    """
+    T_front = forward(ARM, Q_FRONT)
+    T_start = rotated_about_axis1(T_front, math.radians(angle_deg))
+    T_goal = rotated_about_axis1(T_front, math.radians(-angle_deg))
+    assert inverse(ARM, T_start) and inverse(ARM, T_goal)
+    q_start = Q_FRONT + np.array([math.radians(angle_deg), 0, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match=message):
+        plan_linear(ARM, q_start, T_goal)
+    # The same ends by a short arc in front are fine.
+    short_goal = rotated_about_axis1(T_front, math.radians(angle_deg - 30.0))
+    motion = plan_linear(ARM, q_start, short_goal)
+    np.testing.assert_allclose(forward(ARM, motion.q_path_rad[-1]), short_goal, atol=1e-9)
+
+
+def test_linear_motion_near_wrist_singularity_raises() -> None:
+    """Passing close by q5 = 0 needs axes 4/6 to spin: the robot has to stop (Thesis 3.1)."""
+    T_mid = forward(ARM, np.array([0.1, 0.3, -0.2, 0.0, 0.0, 0.5]))
+    T_start, T_goal = T_mid.copy(), T_mid.copy()
+    T_start[:3, 3] += [0.0, -0.1, 0.002]
+    T_goal[:3, 3] += [0.0, 0.1, 0.002]
+    q_start = nearest_solution(ARM, T_start, np.array([0.1, 0.3, -0.2, 1.5, 0.05, -1.0]))
+    assert q_start is not None
+    with pytest.raises(ValueError, match=r"joint jump.*wrist"):
+        plan_linear(ARM, q_start, T_goal)
+
+
+# --------------------------------------------------------------------------- capsules
+
+
+@settings(max_examples=30, deadline=None)
+@given(q=q_in_limits())
+def test_link_capsules(q: np.ndarray) -> None:
+    caps = link_capsules(ARM, q)
+    assert len(caps) == 6
+    assert [c.name for c in caps] == list(CAPSULE_NAMES)
+    assert [c.radius_m for c in caps] == list(ARM.link_radius_m)
+    base = caps[0]
+    assert min(base.a_m[2], base.b_m[2]) - base.radius_m == pytest.approx(0.0, abs=1e-12)
+    assert max(base.a_m[2], base.b_m[2]) + base.radius_m == pytest.approx(ARM.base_height_m)
+    frames = joint_frames(ARM, q)
+    wrist_centre = frames[4, :3, 3]
+    forearm = caps[3]
+    np.testing.assert_allclose(forearm.b_m, wrist_centre, atol=1e-9)
+    assert forearm.length_m == pytest.approx(ARM.dh_d_m[3])
+    np.testing.assert_allclose(caps[2].a_m, frames[1, :3, 3], atol=1e-12)
+    np.testing.assert_allclose(caps[5].b_m, forward(ARM, q)[:3, 3], atol=1e-12)
+    for cap in caps:
+        assert cap.a_m.shape == (3,) and cap.a_m.dtype == np.float64
+    # Consecutive moving links are joined.
+    for first, second in itertools.pairwise(caps[1:]):
+        gap = float(np.linalg.norm(first.b_m - second.a_m))
+        assert gap <= max(first.radius_m, second.radius_m)
