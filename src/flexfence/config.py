@@ -38,11 +38,13 @@ class ToFNoiseConfig(_Frozen):
         description="Manufacturer's distance error, fraction of measured distance (thesis fig. 12).",
     )
     sigma_per_error: float = Field(
-        0.22,
+        0.125,
         gt=0.0,
         description=(
-            "Standard deviation as a fraction of that error for a pixel at nominal amplitude; "
-            "tuned so the empty cell shows the artefacts of thesis 4.3.3 at a 120 mm offset."
+            "Standard deviation as a fraction of that error for a pixel at nominal amplitude. "
+            "At 10 fps the camera averages internal exposures (thesis 6.3), so the noise is well "
+            "below the datasheet bound; tuned so that the empty cell shows artefacts in about "
+            "every other frame at a 120 mm offset, as the thesis saw (4.3.3)."
         ),
     )
     nominal_amplitude: float = Field(
@@ -51,7 +53,7 @@ class ToFNoiseConfig(_Frozen):
         description="Amplitude (uint16 counts) at which the nominal noise holds; noise ~ 1/sqrt(A).",
     )
     steep_surface_gain: float = Field(
-        0.55,
+        0.45,
         ge=0.0,
         description="Extra noise on steep surfaces: sigma *= 1 + gain * tan(incidence) (thesis 4.3.3).",
     )
@@ -86,7 +88,7 @@ class ToFNoiseConfig(_Frozen):
         True, description="Distances beyond the unambiguous range wrap around (thesis eq. 2)."
     )
     border_spike_probability: float = Field(
-        2e-4,
+        5e-5,
         ge=0.0,
         le=1.0,
         description="Per border pixel and frame: a spurious very short reading (thesis 5.5.4).",

@@ -1,0 +1,1 @@
+"""Where frames come from: simulated cameras, recordings, real devices (optional extras)."""

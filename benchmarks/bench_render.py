@@ -1,0 +1,7 @@
+"""Render speed of the simulated cell; prints the medians (issue 2, item 9)."""
+
+from flexfence.benchmarking.render import run
+
+if __name__ == "__main__":
+    for key, value in run().items():
+        print(f"{key:24s} {value:8.2f} ms (median)")

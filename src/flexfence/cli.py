@@ -1,0 +1,187 @@
+"""The ``flexfence`` command line.
+
+Errors that flexfence raises on purpose are printed without a traceback and
+end the command with exit code 2.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+
+from flexfence.errors import ConfigError, FlexfenceError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="flexfence: a flexible fence for an industrial robot arm watched by depth cameras.",
+)
+config_app = typer.Typer(no_args_is_help=True, help="Show or check a cell configuration.")
+app.add_typer(config_app, name="config")
+
+
+def _load_config(path: Path | None) -> Any:
+    from flexfence.config import CellConfig, load_config
+
+    return load_config(path) if path is not None else CellConfig()
+
+
+# --- config ----------------------------------------------------------------------
+
+
+def _without_none(value: Any) -> Any:
+    # TOML has no null: an unset optional value is simply left out.
+    if isinstance(value, dict):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list | tuple):
+        return [_without_none(v) for v in value]
+    return value
+
+
+@config_app.command("show")
+def config_show(
+    config: Annotated[Path | None, typer.Option(help="Cell config TOML (default: thesis values).")]
+    = None,
+) -> None:
+    """Print the effective configuration as TOML."""
+    import tomli_w
+
+    cfg = _load_config(config)
+    typer.echo(tomli_w.dumps(_without_none(cfg.model_dump(mode="json"))), nl=False)
+
+
+@config_app.command("check")
+def config_check(file: Annotated[Path, typer.Argument(help="Cell config TOML to validate.")]) -> None:
+    """Validate a config file; every problem is reported with its key path and line."""
+    from flexfence.config import load_config
+
+    load_config(file)
+    typer.echo(f"{file}: OK")
+
+
+# --- sim ---------------------------------------------------------------------------
+
+
+@app.command()
+def sim(
+    scenario: Annotated[str | None, typer.Option(help="Built-in scenario name.")] = None,
+    scenario_file: Annotated[Path | None, typer.Option(help="Scenario TOML file.")] = None,
+    seconds: Annotated[float | None, typer.Option(help="Length (default: the scenario's).")]
+    = None,
+    out: Annotated[Path | None, typer.Option(help="Write the recording (.npz) here.")] = None,
+    preview: Annotated[Path | None, typer.Option(help="Write a PNG contact sheet here.")] = None,
+    config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
+    camera: Annotated[str | None, typer.Option(help="Camera id to record (default: first).")]
+    = None,
+    list_: Annotated[bool, typer.Option("--list", help="List the built-in scenarios.")] = False,
+) -> None:
+    """Render a scenario in the simulated cell to a recording (docs/recording-format.md)."""
+    from flexfence.sim.scenario import builtin_names, load_builtin, load_scenario_file
+
+    if list_:
+        for name in builtin_names():
+            typer.echo(f"{name:14s} {load_builtin(name).description}")
+        return
+    if (scenario is None) == (scenario_file is None):
+        raise ConfigError("give exactly one of --scenario NAME or --scenario-file FILE (or --list)")
+    spec = load_builtin(scenario) if scenario is not None else load_scenario_file(scenario_file)  # type: ignore[arg-type]
+    cfg = _load_config(config)
+    duration = spec.duration_s if seconds is None else seconds
+    if duration <= 0:
+        raise ConfigError(f"--seconds must be positive, got {seconds}")
+    recording, summary = _render(spec, cfg, duration, seed, camera)
+    if out is not None:
+        from flexfence.sensors.recording import write_recording
+
+        write_recording(out, recording)
+        typer.echo(f"wrote {len(recording)} frames to {out}")
+    if preview is not None:
+        from flexfence.ui.preview import write_preview
+
+        write_preview(preview, recording, title=f"scenario {spec.name}")
+        typer.echo(f"wrote preview to {preview}")
+    for line in summary:
+        typer.echo(line)
+
+
+def _render(spec: Any, cfg: Any, duration_s: float, seed: int | None, camera_id: str | None
+            ) -> tuple[Any, list[str]]:
+    from flexfence.sensors.recording import Recording
+    from flexfence.sim.world import SimWorld
+
+    world = SimWorld(spec, cfg, seed=seed)
+    ids = [c.config.id for c in world.cameras]
+    if camera_id is not None and camera_id not in ids:
+        raise ConfigError(f"unknown camera {camera_id!r}; cameras: {', '.join(ids)}")
+    index = ids.index(camera_id) if camera_id is not None else 0
+    cam = world.cameras[index]
+    period = 1.0 / cam.config.frame_rate_hz
+    n = max(1, int(round(duration_s / period)))
+    shape = (n, *cam.model.shape)
+    distance = np.empty(shape, np.float32)
+    amplitude = np.empty(shape, np.uint16)
+    labels = np.empty(shape, np.int16)
+    timestamp = np.arange(n) * period
+    closest: dict[str, float] = {}
+    with typer.progressbar(range(n), label=f"rendering {spec.name}", file=sys.stderr) as bar:
+        for i in bar:
+            renders, truth = world.render(float(timestamp[i]), i)
+            frame = renders[index].frame
+            distance[i], amplitude[i], labels[i] = frame.distance, frame.amplitude, renders[index].labels
+            for name, d in truth.min_distance_robot_person().items():
+                closest[name] = min(closest.get(name, np.inf), d)
+    recording = Recording(distance, amplitude, timestamp, cam.model, labels, world.label_names)
+    summary = [f"{n} frames of {cam.model.width_px}x{cam.model.height_px} at {1 / period:g} fps"]
+    for name, d in closest.items():
+        state = "CONTACT" if d <= 0 else f"{d * 1000:.0f} mm"
+        summary.append(f"closest approach robot - {name}: {state}")
+    return recording, summary
+
+
+# --- bench -------------------------------------------------------------------------
+
+
+@app.command()
+def bench(
+    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object of medians.")]
+    = False,
+) -> None:
+    """Measure the speed figures (medians in ms) of every benchmarked part."""
+    from flexfence.benchmarking import run_all
+
+    results = run_all(progress=None if json_ else typer.echo)
+    if json_:
+        typer.echo(json.dumps(results, sort_keys=True))
+    else:
+        for key, value in sorted(results.items()):
+            typer.echo(f"{key:28s} {value:10.3f}")
+
+
+def main() -> None:
+    """Entry point: run the app, turning flexfence errors into a message and exit code 2."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        app(standalone_mode=False)
+    except FlexfenceError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise SystemExit(2) from None
+    except typer.Abort:
+        raise SystemExit(1) from None
+    except Exception as exc:  # click usage errors carry their own exit code
+        import click
+
+        if isinstance(exc, click.ClickException):
+            exc.show()
+            raise SystemExit(exc.exit_code) from None
+        raise
+
+
+if __name__ == "__main__":
+    main()

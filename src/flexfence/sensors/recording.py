@@ -1,0 +1,174 @@
+"""The interchange format for recorded frames (docs/recording-format.md).
+
+One ``.npz`` file per camera run:
+
+``distance``   float32 [N, H, W], metres, NaN = invalid
+``amplitude``  uint16 [N, H, W]
+``timestamp``  float64 [N], seconds
+``labels``     optional integer [N, H, W], ground truth (simulation only)
+``fov_deg``    float64 [2], horizontal and vertical field of view, or
+``intrinsics`` float64 [4], fx, fy, cx, cy in pixels
+``camera_id``  optional str
+
+Readers accept files from other sources: no labels, and only ``fov_deg``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flexfence.errors import DataFileError
+from flexfence.frames import CameraModel, Frame
+
+FORMAT = "flexfence-recording/1"
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """A recorded run of one camera; arrays as in the module docstring."""
+
+    distance: NDArray[np.float32]
+    amplitude: NDArray[np.uint16]
+    timestamp: NDArray[np.float64]
+    camera: CameraModel
+    labels: NDArray[np.integer] | None = None
+    label_names: dict[int, str] | None = None
+
+    def __post_init__(self) -> None:
+        n, h, w = self.distance.shape
+        if (h, w) != self.camera.shape:
+            raise ValueError(f"frames are {h}x{w} but the camera model is {self.camera.shape}")
+        if self.amplitude.shape != self.distance.shape:
+            raise ValueError(
+                f"amplitude shape {self.amplitude.shape} != distance shape {self.distance.shape}"
+            )
+        if self.timestamp.shape != (n,):
+            raise ValueError(f"timestamp must have shape ({n},), got {self.timestamp.shape}")
+        if self.labels is not None and self.labels.shape != self.distance.shape:
+            raise ValueError(f"labels shape {self.labels.shape} != {self.distance.shape}")
+
+    def __len__(self) -> int:
+        return int(self.distance.shape[0])
+
+    def frame(self, index: int) -> Frame:
+        return Frame(
+            self.distance[index],
+            self.amplitude[index],
+            float(self.timestamp[index]),
+            index,
+            self.camera.camera_id,
+        )
+
+    def frames(self) -> Iterator[Frame]:
+        for index in range(len(self)):
+            yield self.frame(index)
+
+
+def write_recording(path: str | Path, recording: Recording) -> Path:
+    """Write ``recording`` to ``path`` (.npz, compressed), atomically (temp file + rename)."""
+    path = Path(path)
+    arrays: dict[str, NDArray[np.generic]] = {
+        "format": np.array(FORMAT),
+        "distance": recording.distance.astype(np.float32, copy=False),
+        "amplitude": recording.amplitude.astype(np.uint16, copy=False),
+        "timestamp": recording.timestamp.astype(np.float64, copy=False),
+        "intrinsics": np.array(recording.camera.intrinsics, dtype=np.float64),
+        "fov_deg": np.array(recording.camera.fov_deg, dtype=np.float64),
+        "camera_id": np.array(recording.camera.camera_id),
+    }
+    if recording.labels is not None:
+        arrays["labels"] = recording.labels
+    if recording.label_names is not None:
+        arrays["label_names"] = np.array(json.dumps(recording.label_names))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _require(data: np.lib.npyio.NpzFile, key: str, path: Path) -> NDArray[np.generic]:
+    if key not in data.files:
+        raise DataFileError(f"{path}: missing array {key!r} (has {sorted(data.files)})")
+    return data[key]
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording; any malformed content raises :class:`DataFileError` naming the key."""
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+    except FileNotFoundError as exc:
+        raise DataFileError(f"{path}: no such file") from exc
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise DataFileError(f"{path}: not a readable .npz recording: {exc}") from exc
+    with data:
+        distance = _require(data, "distance", path)
+        if distance.ndim != 3 or not np.issubdtype(distance.dtype, np.floating):
+            raise DataFileError(
+                f"{path}: 'distance' must be float [N, H, W], got {distance.dtype} {distance.shape}"
+            )
+        amplitude = _require(data, "amplitude", path)
+        if amplitude.shape != distance.shape or not np.issubdtype(amplitude.dtype, np.integer):
+            raise DataFileError(
+                f"{path}: 'amplitude' must be integer {distance.shape}, "
+                f"got {amplitude.dtype} {amplitude.shape}"
+            )
+        if amplitude.size and (amplitude.min() < 0 or amplitude.max() > 65535):
+            raise DataFileError(f"{path}: 'amplitude' values must fit uint16")
+        timestamp = _require(data, "timestamp", path).astype(np.float64)
+        if timestamp.shape != (distance.shape[0],):
+            raise DataFileError(
+                f"{path}: 'timestamp' must have shape ({distance.shape[0]},), got {timestamp.shape}"
+            )
+        if timestamp.size > 1 and np.any(np.diff(timestamp) < 0):
+            raise DataFileError(f"{path}: 'timestamp' must not go backwards")
+        camera_id = str(data["camera_id"]) if "camera_id" in data.files else "cam0"
+        height, width = int(distance.shape[1]), int(distance.shape[2])
+        try:
+            if "intrinsics" in data.files:
+                fx, fy, cx, cy = (float(v) for v in data["intrinsics"].reshape(-1))
+                camera = CameraModel(width, height, fx, fy, cx, cy, camera_id)
+            elif "fov_deg" in data.files:
+                hfov, vfov = (float(v) for v in data["fov_deg"].reshape(-1))
+                camera = CameraModel.from_fov(width, height, hfov, vfov, camera_id)
+            else:
+                raise DataFileError(f"{path}: needs 'fov_deg' (2 values) or 'intrinsics' (4 values)")
+        except ValueError as exc:
+            raise DataFileError(f"{path}: bad camera model: {exc}") from exc
+        labels = None
+        if "labels" in data.files:
+            labels = data["labels"]
+            if labels.shape != distance.shape or not np.issubdtype(labels.dtype, np.integer):
+                raise DataFileError(
+                    f"{path}: 'labels' must be integer {distance.shape}, "
+                    f"got {labels.dtype} {labels.shape}"
+                )
+        label_names = None
+        if "label_names" in data.files:
+            try:
+                label_names = {int(k): str(v) for k, v in json.loads(str(data["label_names"])).items()}
+            except (ValueError, AttributeError) as exc:
+                raise DataFileError(f"{path}: 'label_names' is not a JSON object: {exc}") from exc
+        return Recording(
+            distance.astype(np.float32, copy=False),
+            amplitude.astype(np.uint16, copy=False),
+            timestamp,
+            camera,
+            labels,
+            label_names,
+        )

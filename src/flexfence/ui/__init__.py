@@ -1,0 +1,1 @@
+"""Pictures and pages for people: previews now, the web dashboard later."""
