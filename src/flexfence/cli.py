@@ -46,8 +46,9 @@ def _without_none(value: Any) -> Any:
 
 @config_app.command("show")
 def config_show(
-    config: Annotated[Path | None, typer.Option(help="Cell config TOML (default: thesis values).")]
-    = None,
+    config: Annotated[
+        Path | None, typer.Option(help="Cell config TOML (default: thesis values).")
+    ] = None,
 ) -> None:
     """Print the effective configuration as TOML."""
     import tomli_w
@@ -57,7 +58,9 @@ def config_show(
 
 
 @config_app.command("check")
-def config_check(file: Annotated[Path, typer.Argument(help="Cell config TOML to validate.")]) -> None:
+def config_check(
+    file: Annotated[Path, typer.Argument(help="Cell config TOML to validate.")],
+) -> None:
     """Validate a config file; every problem is reported with its key path and line."""
     from flexfence.config import load_config
 
@@ -72,14 +75,14 @@ def config_check(file: Annotated[Path, typer.Argument(help="Cell config TOML to 
 def sim(
     scenario: Annotated[str | None, typer.Option(help="Built-in scenario name.")] = None,
     scenario_file: Annotated[Path | None, typer.Option(help="Scenario TOML file.")] = None,
-    seconds: Annotated[float | None, typer.Option(help="Length (default: the scenario's).")]
-    = None,
+    seconds: Annotated[float | None, typer.Option(help="Length (default: the scenario's).")] = None,
     out: Annotated[Path | None, typer.Option(help="Write the recording (.npz) here.")] = None,
     preview: Annotated[Path | None, typer.Option(help="Write a PNG contact sheet here.")] = None,
     config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
     seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
-    camera: Annotated[str | None, typer.Option(help="Camera id to record (default: first).")]
-    = None,
+    camera: Annotated[
+        str | None, typer.Option(help="Camera id to record (default: first).")
+    ] = None,
     list_: Annotated[bool, typer.Option("--list", help="List the built-in scenarios.")] = False,
 ) -> None:
     """Render a scenario in the simulated cell to a recording (docs/recording-format.md)."""
@@ -111,8 +114,9 @@ def sim(
         typer.echo(line)
 
 
-def _render(spec: Any, cfg: Any, duration_s: float, seed: int | None, camera_id: str | None
-            ) -> tuple[Any, list[str]]:
+def _render(
+    spec: Any, cfg: Any, duration_s: float, seed: int | None, camera_id: str | None
+) -> tuple[Any, list[str]]:
     from flexfence.sensors.recording import Recording
     from flexfence.sim.world import SimWorld
 
@@ -123,7 +127,7 @@ def _render(spec: Any, cfg: Any, duration_s: float, seed: int | None, camera_id:
     index = ids.index(camera_id) if camera_id is not None else 0
     cam = world.cameras[index]
     period = 1.0 / cam.config.frame_rate_hz
-    n = max(1, int(round(duration_s / period)))
+    n = max(1, round(duration_s / period))
     shape = (n, *cam.model.shape)
     distance = np.empty(shape, np.float32)
     amplitude = np.empty(shape, np.uint16)
@@ -134,7 +138,11 @@ def _render(spec: Any, cfg: Any, duration_s: float, seed: int | None, camera_id:
         for i in bar:
             renders, truth = world.render(float(timestamp[i]), i)
             frame = renders[index].frame
-            distance[i], amplitude[i], labels[i] = frame.distance, frame.amplitude, renders[index].labels
+            distance[i], amplitude[i], labels[i] = (
+                frame.distance,
+                frame.amplitude,
+                renders[index].labels,
+            )
             for name, d in truth.min_distance_robot_person().items():
                 closest[name] = min(closest.get(name, np.inf), d)
     recording = Recording(distance, amplitude, timestamp, cam.model, labels, world.label_names)
@@ -150,8 +158,9 @@ def _render(spec: Any, cfg: Any, duration_s: float, seed: int | None, camera_id:
 
 @app.command()
 def bench(
-    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object of medians.")]
-    = False,
+    json_: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object of medians.")
+    ] = False,
 ) -> None:
     """Measure the speed figures (medians in ms) of every benchmarked part."""
     from flexfence.benchmarking import run_all

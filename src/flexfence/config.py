@@ -35,7 +35,7 @@ class ToFNoiseConfig(_Frozen):
     distance_error_fraction: float = Field(
         0.01,
         ge=0.0,
-        description="Manufacturer's distance error, fraction of measured distance (thesis fig. 12).",
+        description="Datasheet distance error, fraction of the distance (thesis fig. 12).",
     )
     sigma_per_error: float = Field(
         0.125,
@@ -50,25 +50,28 @@ class ToFNoiseConfig(_Frozen):
     nominal_amplitude: float = Field(
         9000.0,
         gt=0.0,
-        description="Amplitude (uint16 counts) at which the nominal noise holds; noise ~ 1/sqrt(A).",
+        description="Amplitude (counts) where the nominal noise holds; noise ~ 1/sqrt(A).",
     )
     steep_surface_gain: float = Field(
         0.45,
         ge=0.0,
-        description="Extra noise on steep surfaces: sigma *= 1 + gain * tan(incidence) (thesis 4.3.3).",
+        description="Steep surfaces: sigma *= 1 + gain * tan(incidence) (thesis 4.3.3).",
     )
     max_incidence_deg: float = Field(
-        80.0, gt=0.0, lt=90.0, description="Incidence angle at which the steep-surface term saturates."
+        80.0,
+        gt=0.0,
+        lt=90.0,
+        description="Incidence angle at which the steep-surface term saturates.",
     )
     vignetting_power: float = Field(
         4.0,
         ge=0.0,
-        description="Illumination falls as cos(off-axis angle)^power towards the corners (thesis 4.3.3).",
+        description="Illumination falls as cos(off-axis)^power to the corners (thesis 4.3.3).",
     )
     amplitude_gain: float = Field(
         3.2e5,
         gt=0.0,
-        description="Amplitude counts for reflectivity 1 at 1 m on the optical axis (falls with d^2).",
+        description="Amplitude for reflectivity 1 at 1 m on the optical axis (falls with d^2).",
     )
     amplitude_noise_fraction: float = Field(
         0.03, ge=0.0, description="Relative noise of the amplitude image."
@@ -119,7 +122,7 @@ class CameraConfig(_Frozen):
     )
     position_m: Vec3 = Field(
         (2.0, 0.0, 4.12),
-        description="Camera centre in the robot base frame; 4.12 m above the floor, in front (3.3).",
+        description="Camera centre, robot base frame; 4.12 m above the floor, in front (3.3).",
     )
     look_at_m: Vec3 = Field(
         (0.35, 0.0, 0.0), description="Point the optical axis passes through (robot base frame)."
@@ -128,7 +131,7 @@ class CameraConfig(_Frozen):
         (-1.0, 0.0, 0.0),
         description="Direction (robot frame) that appears towards the top of the image.",
     )
-    noise: ToFNoiseConfig = Field(default_factory=ToFNoiseConfig)
+    noise: ToFNoiseConfig = ToFNoiseConfig()
 
     @model_validator(mode="after")
     def _check_fov(self) -> CameraConfig:
@@ -227,10 +230,10 @@ class CellConfig(_Frozen):
     """Root of the configuration tree for one cell."""
 
     cameras: list[CameraConfig] = Field(default_factory=lambda: [CameraConfig()], min_length=1)
-    perception: PerceptionConfig = Field(default_factory=PerceptionConfig)
-    planning: PlanningConfig = Field(default_factory=PlanningConfig)
-    robot: RobotConfig = Field(default_factory=RobotConfig)
-    sim: SimConfig = Field(default_factory=SimConfig)
+    perception: PerceptionConfig = PerceptionConfig()
+    planning: PlanningConfig = PlanningConfig()
+    robot: RobotConfig = RobotConfig()
+    sim: SimConfig = SimConfig()
 
     @model_validator(mode="after")
     def _unique_camera_ids(self) -> CellConfig:
@@ -272,7 +275,9 @@ def _key_lines(text: str) -> dict[tuple[str | int, ...], int]:
     return lines
 
 
-def _clean_loc(loc: tuple[str | int, ...], lines: dict[tuple[str | int, ...], int]) -> tuple[str | int, ...]:
+def _clean_loc(
+    loc: tuple[str | int, ...], lines: dict[tuple[str | int, ...], int]
+) -> tuple[str | int, ...]:
     """Drop the parts pydantic adds that are not keys (union member tags such as ``walk``)."""
     prefixes = {key[:n] for key in lines for n in range(1, len(key) + 1)}
     cleaned: tuple[str | int, ...] = ()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from flexfence.benchmarking import median_ms
 
+
 def render_ms(width_px: int, height_px: int, repeats: int = 100) -> float:
     """Median time in ms of ``SimWorld.render`` for one camera of the given resolution."""
     from flexfence.config import CameraConfig, CellConfig

@@ -62,4 +62,3 @@ class FrameSource(abc.ABC):
         tb: TracebackType | None,
     ) -> None:
         self.disconnect()
-

@@ -147,7 +147,9 @@ def read_recording(path: str | Path) -> Recording:
                 hfov, vfov = (float(v) for v in data["fov_deg"].reshape(-1))
                 camera = CameraModel.from_fov(width, height, hfov, vfov, camera_id)
             else:
-                raise DataFileError(f"{path}: needs 'fov_deg' (2 values) or 'intrinsics' (4 values)")
+                raise DataFileError(
+                    f"{path}: needs 'fov_deg' (2 values) or 'intrinsics' (4 values)"
+                )
         except ValueError as exc:
             raise DataFileError(f"{path}: bad camera model: {exc}") from exc
         labels = None
@@ -161,7 +163,9 @@ def read_recording(path: str | Path) -> Recording:
         label_names = None
         if "label_names" in data.files:
             try:
-                label_names = {int(k): str(v) for k, v in json.loads(str(data["label_names"])).items()}
+                label_names = {
+                    int(k): str(v) for k, v in json.loads(str(data["label_names"])).items()
+                }
             except (ValueError, AttributeError) as exc:
                 raise DataFileError(f"{path}: 'label_names' is not a JSON object: {exc}") from exc
         return Recording(

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from flexfence.clock import Clock, SimClock
 from flexfence.frames import CameraModel, Frame
-from flexfence.sim.world import GroundTruth, SimWorld
 from flexfence.sensors.base import FrameSource
+from flexfence.sim.world import GroundTruth, SimWorld
 
 
 class SimulatedCamera(FrameSource):

@@ -97,9 +97,13 @@ class SimCamera:
         ).astype(np.float32)
         self._cache_static()
 
-    def _surface(self, cast_dist: NDArray[np.float64], gid: NDArray[np.int32],
-                 normal: NDArray[np.float64], rays: NDArray[np.float64]
-                 ) -> tuple[F32, F32, F32, NDArray[np.int16]]:
+    def _surface(
+        self,
+        cast_dist: NDArray[np.float64],
+        gid: NDArray[np.int32],
+        normal: NDArray[np.float64],
+        rays: NDArray[np.float64],
+    ) -> tuple[F32, F32, F32, NDArray[np.int16]]:
         distance = cast_dist.astype(np.float32)
         cos_inc = np.abs(np.einsum("ij,ij->i", normal, rays)).astype(np.float32)
         reflectivity = self.scene.geom_reflectivity[gid]
@@ -122,15 +126,17 @@ class SimCamera:
             self.static_distance, amp, self.static_cos, self.coverage
         )
 
-    def _finish(self, distance: F32, amplitude: F32, cos_inc: F32, coverage: F32
-                ) -> tuple[F32, F32, F32]:
+    def _finish(
+        self, distance: F32, amplitude: F32, cos_inc: F32, coverage: F32
+    ) -> tuple[F32, F32, F32]:
         if self.config.noise.flying_pixels:
             distance, amplitude = self.sensor.mix_flying_pixels(distance, amplitude, coverage)
         sigma = self.sensor.distance_sigma(distance, amplitude, cos_inc)
         return distance, amplitude, sigma
 
-    def windows(self, spheres: list[tuple[NDArray[np.float64], NDArray[np.float64]]]
-                ) -> list[tuple[int, int, int, int]]:
+    def windows(
+        self, spheres: list[tuple[NDArray[np.float64], NDArray[np.float64]]]
+    ) -> list[tuple[int, int, int, int]]:
         """Disjoint image windows ``(row0, row1, col0, col1)`` the moving things can cover.
 
         ``spheres`` holds, per moving thing, bounding sphere centres (k, 3) in
@@ -163,8 +169,18 @@ class SimCamera:
             for i in range(len(rects)):
                 for j in range(i + 1, len(rects)):
                     a, b = rects[i], rects[j]
-                    if a[0] <= b[1] + 3 and b[0] <= a[1] + 3 and a[2] <= b[3] + 3 and b[2] <= a[3] + 3:
-                        rects[i] = [min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])]
+                    if (
+                        a[0] <= b[1] + 3
+                        and b[0] <= a[1] + 3
+                        and a[2] <= b[3] + 3
+                        and b[2] <= a[3] + 3
+                    ):
+                        rects[i] = [
+                            min(a[0], b[0]),
+                            max(a[1], b[1]),
+                            min(a[2], b[2]),
+                            max(a[3], b[3]),
+                        ]
                         del rects[j]
                         merged = True
                         break

@@ -67,7 +67,12 @@ def _walls(
     mid_y = (left_y_m + right_y_m) / 2.0
     half_h = height_m / 2.0
     return [
-        Box("wall_back", (back_x_m - thick, mid_y, half_h), (thick, width + 2 * thick, half_h), "wall"),
+        Box(
+            "wall_back",
+            (back_x_m - thick, mid_y, half_h),
+            (thick, width + 2 * thick, half_h),
+            "wall",
+        ),
         Box("wall_left", (mid_x, left_y_m + thick, half_h), (depth, thick, half_h), "wall"),
         Box("wall_right", (mid_x, right_y_m - thick, half_h), (depth, thick, half_h), "wall"),
     ]

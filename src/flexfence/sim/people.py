@@ -51,12 +51,6 @@ class PersonPose:
     present: bool
 
 
-def _reach_duration(action: Reach) -> float:
-    # Out, hold, back: the out and back distances are not known before the
-    # target is, so a reach is given one second per metre of a 1 m reach.
-    return 2.0 * (1.0 / action.speed_m_s) + action.hold_s
-
-
 class Person:
     """A simulated person following a :class:`PersonSpec` timeline.
 
@@ -84,11 +78,12 @@ class Person:
                 if length > 1e-9:
                     heading = math.atan2(to_xy[1] - xy[1], to_xy[0] - xy[0])
                 duration = length / action.speed_m_s
+            elif isinstance(action, Reach):
+                to_xy = xy
+                duration = 2.0 * self._reach_out_s(action, xy, heading) + action.hold_s
             else:
                 to_xy = xy
-                duration = (
-                    _reach_duration(action) if isinstance(action, Reach) else action.duration_s
-                )
+                duration = action.duration_s
             self.segments.append(_Segment(t, t + duration, action, xy, to_xy, heading, walked))
             if isinstance(action, Walk):
                 walked += float(np.linalg.norm(to_xy - xy))
@@ -96,6 +91,25 @@ class Person:
             t += duration
         self.end_s = t
         self._final = (xy, heading, walked)
+
+    def _reach_out_s(self, action: Reach, xy: np.ndarray, heading: float) -> float:
+        """Time for the hand to go out, so that it never moves faster than ``speed_m_s``.
+
+        The hand moves on a straight line from its rest position; a target out of
+        reach is projected onto the arm's sphere, which never lengthens the path.
+        A target on the robot is not known in advance: the longest possible path,
+        twice the arm's length, bounds it.
+        """
+        h = self.spec.height_m
+        arm_length = (0.186 + 0.2) * h
+        if action.target_m is None:
+            return 2.0 * arm_length / action.speed_m_s
+        pose = PersonPose(xy, heading, 0.0, False, 0.0, None, 0.0, action.arm, True)
+        hand = next(
+            c.b_m for c in self.capsules_for(pose) if c.name.endswith("forearm_" + action.arm)
+        )
+        travel = float(np.linalg.norm(np.asarray(action.target_m) - hand))
+        return max(travel, 0.05) / action.speed_m_s
 
     @staticmethod
     def _initial_heading(spec: PersonSpec, xy: np.ndarray) -> float:
@@ -199,7 +213,8 @@ class Person:
         hip_h = 0.53 * h - crouch_m
         pelvis = ground + np.array([0, 0, hip_h]) - fwd * 0.3 * crouch_m
         lean = fwd * 0.35 * crouch_m  # the torso leans forward in a crouch
-        neck = pelvis + np.array([0, 0, 0.33 * h]) + lean
+        spine = np.array([0, 0, 0.33 * h]) + lean
+        neck = pelvis + spine * (0.33 * h / float(np.linalg.norm(spine)))
         return {
             "ground": ground,
             "fwd": fwd,
@@ -242,7 +257,11 @@ class Person:
                 cos_a = (thigh**2 + reach**2 - shin**2) / (2 * thigh * reach)
                 bend = math.acos(float(np.clip(cos_a, -1.0, 1.0)))
                 down = (ankle - hip) / reach
-                knee = hip + thigh * (math.cos(bend) * down + math.sin(bend) * fwd)
+                ahead = fwd - down * float(fwd @ down)
+                ahead /= float(np.linalg.norm(ahead))
+                knee = hip + thigh * (math.cos(bend) * down + math.sin(bend) * ahead)
+                if reach > thigh + shin:  # a shallow crouch: the leg is straight
+                    ankle = knee + shin * down
             else:
                 direction = math.sin(angle) * fwd - math.cos(angle) * np.array([0, 0, 1.0])
                 knee = hip + thigh * direction
@@ -269,14 +288,14 @@ class Person:
         hand = rest_hand + (pose.hand_target_m - rest_hand) * pose.reach_fraction
         span = hand - shoulder
         length = float(np.linalg.norm(span))
+        axis = span / max(length, 1e-9)
         limit = upper + lower - 1e-3
         if length > limit:  # out of reach: the arm stretches towards the target
-            hand = shoulder + span / length * limit
+            hand = shoulder + axis * limit
             length = limit
         # Elbow bends downwards, in the plane of the arm and the vertical.
         cos_a = (upper**2 + length**2 - lower**2) / (2 * upper * max(length, 1e-9))
         bend = math.acos(float(np.clip(cos_a, -1.0, 1.0)))
-        axis = span / max(length, 1e-9)
         gravity = np.array([0.0, 0.0, -1.0])
         down = gravity - axis * float(gravity @ axis)
         norm = float(np.linalg.norm(down))

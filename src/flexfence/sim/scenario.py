@@ -132,7 +132,7 @@ class Scenario(_Strict):
     seed: int = 0
     duration_s: float = Field(10.0, gt=0.0)
     markers: bool = Field(False, description="Place the three reference balls (thesis 3.3).")
-    robot: RobotProgram = Field(default_factory=RobotProgram)
+    robot: RobotProgram = RobotProgram()
     people: list[PersonSpec] = Field(default_factory=list)
     objects: list[ObjectSpec] = Field(default_factory=list)
 
@@ -146,7 +146,9 @@ class Scenario(_Strict):
             raise ValueError(f"object names must be unique, got {names}")
         for obj in self.objects:
             if obj.carried_by is not None and obj.carried_by not in people:
-                raise ValueError(f"object {obj.name!r} is carried by unknown person {obj.carried_by!r}")
+                raise ValueError(
+                    f"object {obj.name!r} is carried by unknown person {obj.carried_by!r}"
+                )
         for person in self.people:
             for action in person.actions:
                 if isinstance(action, SetDown):

@@ -204,8 +204,14 @@ class CellScene:
             m.geom_size[slot.geom_id, :2] = (capsule.radius_m, half)
             # Culling uses the bounding sphere and box: keep them in step with the size.
             m.geom_rbound[slot.geom_id] = capsule.radius_m + half
-            m.geom_aabb[slot.geom_id] = (0, 0, 0, capsule.radius_m, capsule.radius_m,
-                                         capsule.radius_m + half)
+            m.geom_aabb[slot.geom_id] = (
+                0,
+                0,
+                0,
+                capsule.radius_m,
+                capsule.radius_m,
+                capsule.radius_m + half,
+            )
         for slot, box in zip(self.boxes, boxes, strict=True):
             if box is None:
                 d.mocap_pos[slot.mocap_id] = (0.0, 0.0, _HIDDEN_Z_M)

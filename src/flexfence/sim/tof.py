@@ -55,7 +55,6 @@ class ToFSensorModel:
         self.unambiguous_range_m = unambiguous_range_m
         cos_off_axis = camera.unit_rays[..., 2]
         self.illumination = (cos_off_axis**noise.vignetting_power).astype(np.float32)
-        height, width = camera.shape
         border = np.zeros(camera.shape, dtype=bool)
         b = noise.border_width_px
         if b > 0:
@@ -83,9 +82,7 @@ class ToFSensorModel:
             a = a / np.square(distance_m)
         return np.nan_to_num(a, nan=0.0, posinf=0.0).astype(np.float32)
 
-    def mix_flying_pixels(
-        self, distance_m: F32, amplitude: F32, coverage: F32
-    ) -> tuple[F32, F32]:
+    def mix_flying_pixels(self, distance_m: F32, amplitude: F32, coverage: F32) -> tuple[F32, F32]:
         """Mix each depth-edge pixel with its farthest-differing 4-neighbour.
 
         ``coverage`` (H x W, in (0, 1)) is the part of the pixel's footprint that

@@ -21,6 +21,7 @@ from flexfence.robot import kinematics
 from flexfence.sim.camera import Render, SimCamera
 from flexfence.sim.layout import REFERENCE_MARKERS, REFLECTIVITY, CellLayout
 from flexfence.sim.people import Person
+from flexfence.sim.scenario import RobotProgram, Scenario
 from flexfence.sim.scene import (
     LABEL_BACKGROUND,
     LABEL_MARKER,
@@ -30,7 +31,6 @@ from flexfence.sim.scene import (
     LABEL_ROBOT,
     CellScene,
 )
-from flexfence.sim.scenario import RobotProgram, Scenario
 
 CAPSULES_PER_PERSON = 10
 

@@ -1,0 +1,81 @@
+"""The config tree: thesis defaults, and errors with key path and line."""
+
+from pathlib import Path
+
+import pytest
+
+from flexfence.config import CellConfig, load_config
+from flexfence.errors import ConfigError
+
+
+def test_defaults_are_the_thesis_values() -> None:
+    cfg = CellConfig()
+    camera = cfg.cameras[0]
+    assert (camera.width_px, camera.height_px) == (176, 144)
+    assert camera.fov_deg == (47.5, 39.6)
+    assert camera.unambiguous_range_m == 7.5
+    assert camera.noise.distance_error_fraction == 0.01
+    assert camera.frame_rate_hz == 10.0
+    assert camera.position_m[2] == 4.12
+    p = cfg.perception
+    assert (p.offset_mm, p.background_frames, p.plausibility_radius_px) == (120.0, 500, 1)
+    assert (cfg.planning.speed_full_at_px, cfg.planning.speed_zero_at_px) == (15.0, 5.0)
+    assert (cfg.planning.goal_tolerance_mm, cfg.planning.subgoal_tolerance_mm) == (50.0, 30.0)
+    assert cfg.robot.reduced_tcp_speed_mm_s == 250.0
+    assert cfg.robot.loop_period_ms == 20.0
+
+
+def test_every_field_cites_its_source() -> None:
+    # Every default comes with a description saying where it is from.
+    for model in (CellConfig().cameras[0], CellConfig().perception, CellConfig().planning):
+        for name, field in type(model).model_fields.items():
+            if name in ("noise", "type", "id"):
+                continue
+            assert field.description, f"{type(model).__name__}.{name} has no description"
+
+
+def test_load_reports_every_error_with_key_path_and_line(tmp_path: Path) -> None:
+    path = tmp_path / "cell.toml"
+    path.write_text(
+        "[perception]\n"
+        "offset_mm = -5\n"
+        "background_frames = 500\n"
+        "\n"
+        "[[cameras]]\n"
+        'id = "left"\n'
+        "width_px = 0\n"
+        "\n"
+        "[robot]\n"
+        "colour = 'red'\n"
+    )
+    with pytest.raises(ConfigError) as error:
+        load_config(path)
+    message = str(error.value)
+    assert f"{path}:2: perception.offset_mm" in message
+    assert f"{path}:7: cameras.0.width_px" in message
+    assert f"{path}:10: robot.colour" in message
+    assert "3 invalid value(s)" in message
+
+
+def test_syntax_error_names_the_line(tmp_path: Path) -> None:
+    path = tmp_path / "broken.toml"
+    path.write_text("[perception]\noffset_mm = = 3\n")
+    with pytest.raises(ConfigError, match=r"line 2"):
+        load_config(path)
+
+
+def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "nope.toml")
+
+
+def test_speed_ramp_must_rise(tmp_path: Path) -> None:
+    path = tmp_path / "ramp.toml"
+    path.write_text("[planning]\nspeed_full_at_px = 5\nspeed_zero_at_px = 15\n")
+    with pytest.raises(ConfigError, match="speed_zero_at_px must be below"):
+        load_config(path)
+
+
+def test_duplicate_camera_ids_are_refused() -> None:
+    with pytest.raises(ValueError, match="unique"):
+        CellConfig.model_validate({"cameras": [{"id": "a"}, {"id": "a"}]})

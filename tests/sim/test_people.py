@@ -1,0 +1,72 @@
+"""People: ten capsules, walking and reaching speeds, crouching, feet on the floor."""
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from flexfence.sim.people import Person
+from flexfence.sim.scenario import PersonSpec
+
+
+def _person(*actions: dict, **kw: object) -> Person:
+    return Person(PersonSpec(name="p", start_m=(2.0, -1.0), actions=list(actions), **kw))
+
+
+def _part(person: Person, t: float, name: str):
+    return next(c for c in person.capsules_at(t) if c.name == f"p/{name}")
+
+
+def test_walks_the_path_at_its_speed() -> None:
+    person = _person({"type": "walk", "to_m": (2.0, 1.4), "speed_m_s": 1.6})
+    assert person.end_s == pytest.approx(1.5)
+    xs = [person.pose_at(t).xy_m for t in np.arange(0, 1.5, 0.1)]
+    speeds = np.linalg.norm(np.diff(xs, axis=0), axis=1) / 0.1
+    assert np.allclose(speeds, 1.6)
+    assert len(person.capsules_at(0.7)) == 10
+
+
+def test_walking_faster_than_1_6_m_s_is_refused() -> None:
+    with pytest.raises(ValidationError):
+        _person({"type": "walk", "to_m": (2.0, 1.4), "speed_m_s": 2.0})
+
+
+def test_hand_speed_stays_within_the_reach_speed() -> None:
+    person = _person(
+        {"type": "reach", "target_m": (1.5, -0.8, 1.2), "speed_m_s": 2.0, "hold_s": 0.5}
+    )
+    dt = 0.01
+    hands = [_part(person, t, "forearm_right").b_m for t in np.arange(0, person.end_s, dt)]
+    speeds = np.linalg.norm(np.diff(hands, axis=0), axis=1) / dt
+    assert speeds.max() <= 2.0 + 1e-6
+    reached = min(np.linalg.norm(np.asarray(hands) - [1.5, -0.8, 1.2], axis=1))
+    assert reached < 0.01
+
+
+def test_crouch_lowers_the_head_and_feet_stay_on_the_floor() -> None:
+    person = _person({"type": "crouch", "duration_s": 3.0, "depth_m": 0.5})
+    standing = _part(person, 0.0, "head").a_m[2]
+    crouching = _part(person, 1.5, "head").a_m[2]
+    assert standing - crouching > 0.4
+    for t in (0.0, 1.5):
+        for capsule in person.capsules_at(t):
+            assert min(capsule.a_m[2], capsule.b_m[2]) - capsule.radius_m >= -1e-9
+
+
+def test_limb_lengths_stay_rigid_while_moving() -> None:
+    person = _person(
+        {"type": "walk", "to_m": (2.0, 1.0)},
+        {"type": "crouch", "duration_s": 2.0},
+        {"type": "reach", "target_m": (1.0, 1.0, 1.0)},
+    )
+    lengths = {c.name: [] for c in person.capsules_at(0.0)}
+    for t in np.linspace(0, person.end_s, 60):
+        for c in person.capsules_at(t):
+            lengths[c.name].append(c.length_m)
+    for name, values in lengths.items():
+        assert np.ptp(values) < 1e-6, name
+
+
+def test_not_present_before_entering() -> None:
+    person = _person({"type": "stand", "duration_s": 1.0}, enter_s=2.0)
+    assert person.capsules_at(1.0) == []
+    assert len(person.capsules_at(2.5)) == 10
