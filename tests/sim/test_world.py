@@ -88,3 +88,25 @@ def test_robot_routine_moves_between_waypoints() -> None:
     q_mid = world.truth_at(world.routine.moves[0][1].duration_s + 0.1).robot_joints_rad
     assert np.degrees(q0[0]) == 50.0
     assert abs(np.degrees(q_mid[0]) + 50.0) < 1e-6
+
+
+def test_robot_can_carry_a_reflective_tool_marker() -> None:
+    from flexfence.sim.scenario import Scenario
+    from flexfence.sim.scene import LABEL_MARKER
+
+    scenario = Scenario.model_validate(
+        {"name": "cal", "markers": True,
+         "robot": {"waypoints_deg": [[0.0, 30.0, 30.0, 0.0, 30.0, 0.0]],
+                   "tool_marker_radius_m": 0.05}}
+    )
+    world = SimWorld(scenario, CellConfig())
+    renders, truth = world.render(0.0)
+    labels = renders[0].labels
+    marker_pixels = labels == LABEL_MARKER
+    assert marker_pixels.sum() > 4 * 3  # three floor balls and the tool ball
+    # the markers are the brightest things in the amplitude image
+    amplitude = renders[0].frame.amplitude
+    assert np.median(amplitude[marker_pixels]) > 3 * np.median(amplitude[labels == 1])
+    centre = world.tool_marker(truth.robot_joints_rad).a_m
+    assert np.allclose(centre, __import__("flexfence.robot.kinematics", fromlist=["x"]).forward(
+        world.arm, truth.robot_joints_rad)[:3, 3])

@@ -122,6 +122,13 @@ class RobotProgram(_Strict):
     speed_fraction: float = Field(0.3, gt=0.0, le=1.0)
     dwell_s: float = Field(0.5, ge=0.0, description="Pause at each waypoint.")
     stop_at_s: float | None = Field(None, ge=0.0, description="Robot stands still from then on.")
+    tool_marker_radius_m: float | None = Field(
+        None,
+        gt=0.0,
+        le=0.15,
+        description="The robot carries a reflective ball of this radius centred on its TCP "
+        "(the automated calibration of thesis 7.2).",
+    )
 
 
 class Scenario(_Strict):

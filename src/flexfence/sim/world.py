@@ -139,6 +139,9 @@ class SimWorld:
         robot_capsules = kinematics.link_capsules(self.arm, self.routine.start_q)
         self.n_robot_links = len(robot_capsules) - 1  # the base is static
         capsule_slots = [(LABEL_ROBOT, REFLECTIVITY["robot"])] * self.n_robot_links
+        self.tool_marker_radius_m = scenario.robot.tool_marker_radius_m
+        if self.tool_marker_radius_m is not None:
+            capsule_slots.append((LABEL_MARKER, REFLECTIVITY["marker"]))
         for i, person in enumerate(self.people):
             label = LABEL_PERSON_FIRST + i
             for part in self._part_names():
@@ -189,6 +192,13 @@ class SimWorld:
                 raise ValueError(f"q_rad must have shape (6,), got {q_rad.shape}")
         self._joints_override = q_rad
 
+    def tool_marker(self, q_rad: NDArray[np.float64]) -> Capsule:
+        """The reflective ball the robot carries, centred on its TCP (a sphere capsule)."""
+        if self.tool_marker_radius_m is None:
+            raise ValueError("this scenario's robot carries no tool marker")
+        centre = kinematics.forward(self.arm, q_rad)[:3, 3]
+        return Capsule(centre, centre.copy(), self.tool_marker_radius_m, "tool_marker")
+
     def robot_joints_at(self, t_s: float) -> NDArray[np.float64]:
         if self._joints_override is not None:
             return self._joints_override.copy()
@@ -227,8 +237,11 @@ class SimWorld:
     def render(self, t_s: float, seq: int = 0) -> tuple[list[Render], GroundTruth]:
         """Render every camera at time ``t_s``; returns the renders and the ground truth."""
         truth = self.truth_at(t_s)
-        capsules: list[Capsule | None] = list(truth.robot[1:])
-        spheres = [_capsule_spheres(truth.robot[1:])]
+        moving_robot = truth.robot[1:]
+        if self.tool_marker_radius_m is not None:
+            moving_robot.append(self.tool_marker(truth.robot_joints_rad))
+        capsules: list[Capsule | None] = list(moving_robot)
+        spheres = [_capsule_spheres(moving_robot)]
         for person in self.people:
             parts = truth.people[person.spec.name]
             capsules.extend(parts if parts else [None] * CAPSULES_PER_PERSON)
