@@ -1,0 +1,296 @@
+"""The robot control loop (thesis 4.5, fig. 34).
+
+One loop body, :meth:`ControlLoop.run`, meant to be the robot-control thread of
+the runtime:
+
+* it reads the controller's state on its own cycle (20 ms by default, the pause
+  the thesis's controller needed between commands) and publishes it;
+* a planner command is forwarded the moment it is submitted -- a stop never
+  waits for the cycle; goal writes are spaced by at least one cycle;
+* a speed of zero is sent as a **stop**, never as ``SPEED = 0`` (which still
+  creeps, Thesis 4.5), and after a stop the loop resumes only when a non-zero
+  speed is asked again;
+* an operator jog (a manual goal, PTP mode) overrides the planner's goal
+  (Thesis 4.5); the planner's speed and stop still apply, so a jog can never
+  move faster than the planner allows or while it demands a stop;
+* the link state is published; after a lost link the controller has stopped
+  the robot (watchdog / lost connection), so the current goal is sent again
+  once the link is back.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from flexfence.clock import Clock, WallClock
+from flexfence.errors import DeviceError, ProtocolError
+from flexfence.robot.client import ControllerState, RobotClient
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+MoveMode = Literal["PTP", "LINEAR"]
+
+
+class CommandLike(Protocol):
+    """What the loop needs of a planner command (ARCHITECTURE.md, Command)."""
+
+    @property
+    def goal(self) -> ArrayLike | None: ...
+    @property
+    def speed_fraction(self) -> float: ...
+    @property
+    def mode(self) -> MoveMode: ...
+    @property
+    def stop(self) -> bool: ...
+    @property
+    def reason(self) -> str: ...
+
+
+@dataclass(frozen=True)
+class MotionCommand:
+    """A planner command: goal TCP pose (4, 4, metres), speed fraction, mode, stop flag."""
+
+    goal: ArrayLike | None
+    speed_fraction: float
+    mode: MoveMode = "PTP"
+    stop: bool = False
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class _Jog:
+    T_goal: FloatArray | None
+    q_goal_rad: FloatArray | None
+    speed_fraction: float
+
+
+_SendKey = tuple[bytes, str, float]
+
+
+class ControlLoop:
+    """Robot control loop of thesis fig. 34 (module docstring).
+
+    Parameters
+    ----------
+    client: a connected (or reconnecting) :class:`RobotClient`.
+    period_s: polling cycle (Thesis 4.5: 20 ms).
+    on_state: called with every state read.
+    on_link: called with ``True``/``False`` when the link comes up or goes down.
+    clock: time source for the cycle.
+    """
+
+    def __init__(
+        self,
+        client: RobotClient,
+        *,
+        period_s: float = 0.020,
+        on_state: Callable[[ControllerState], None] | None = None,
+        on_link: Callable[[bool], None] | None = None,
+        clock: Clock | None = None,
+    ) -> None:
+        if period_s <= 0:
+            raise ValueError(f"period_s must be positive, got {period_s}")
+        self.client = client
+        self.period_s = period_s
+        self.on_state = on_state
+        self.on_link = on_link
+        self.clock: Clock = clock if clock is not None else WallClock()
+        self._cond = threading.Condition()
+        self._command: CommandLike | None = None
+        self._jog: _Jog | None = None
+        self._dirty = False
+        self._state: ControllerState | None = None
+        self._link_up = client.is_connected
+        self._stopped = False
+        self._sent: _SendKey | None = None
+        self._failed: _SendKey | None = None
+        self._last_write_s = -float("inf")
+        self.stops_sent = 0
+        self.goals_sent = 0
+        self.last_error = ""
+
+    # ----------------------------------------------------------------- inputs (any thread)
+
+    def submit(self, command: CommandLike) -> None:
+        """Hand over the planner's latest command; the loop forwards it at once."""
+        with self._cond:
+            self._command = command
+            self._dirty = True
+            self._cond.notify_all()
+
+    def jog(
+        self,
+        T_goal: ArrayLike | None = None,
+        *,
+        q_goal_rad: ArrayLike | None = None,
+        speed_fraction: float = 0.1,
+    ) -> None:
+        """Operator jog: a manual goal in PTP mode that overrides the planner's goal."""
+        if (T_goal is None) == (q_goal_rad is None):
+            raise ValueError("give exactly one of T_goal and q_goal_rad")
+        if not 0.0 < speed_fraction <= 1.0:
+            raise ValueError(f"speed_fraction must be in (0, 1], got {speed_fraction}")
+        jog = _Jog(
+            None if T_goal is None else np.asarray(T_goal, dtype=np.float64),
+            None if q_goal_rad is None else np.asarray(q_goal_rad, dtype=np.float64),
+            speed_fraction,
+        )
+        with self._cond:
+            self._jog = jog
+            self._dirty = True
+            self._cond.notify_all()
+
+    def end_jog(self) -> None:
+        """Give the goal back to the planner."""
+        with self._cond:
+            self._jog = None
+            self._dirty = True
+            self._sent = None
+            self._cond.notify_all()
+
+    # ----------------------------------------------------------------- outputs
+
+    @property
+    def state(self) -> ControllerState | None:
+        """Latest state read from the controller (None before the first read)."""
+        return self._state
+
+    @property
+    def link_up(self) -> bool:
+        return self._link_up
+
+    @property
+    def holding_stop(self) -> bool:
+        """True after the loop sent a stop and no non-zero speed was asked since."""
+        return self._stopped
+
+    # ----------------------------------------------------------------- the loop
+
+    def run(self, stop_event: threading.Event) -> None:
+        """Loop until ``stop_event`` is set (the robot-control thread's body)."""
+        next_poll = self.clock.now()
+        while not stop_event.is_set():
+            with self._cond:
+                timeout = next_poll - self.clock.now()
+                if not self._dirty and timeout > 0:
+                    self._cond.wait(timeout)
+                dirty = self._dirty
+            if stop_event.is_set():
+                break
+            now = self.clock.now()
+            if now >= next_poll:
+                self.poll()
+                next_poll += self.period_s
+                if next_poll < now:
+                    next_poll = now + self.period_s
+                dirty = True  # re-check after every read: a deferred goal, a recovered link
+            if dirty:
+                self.forward()
+
+    def poll(self) -> ControllerState | None:
+        """Read the state once and publish it; returns None if the link is down."""
+        try:
+            state = self.client.read_state()
+        except DeviceError as exc:
+            self._link(False, str(exc))
+            return None
+        except ProtocolError as exc:
+            self.last_error = str(exc)
+            log.warning("state read failed: %s", exc)
+            return None
+        self._link(True, "")
+        self._state = state
+        if self.on_state is not None:
+            self.on_state(state)
+        return state
+
+    def _link(self, up: bool, reason: str) -> None:
+        if up == self._link_up:
+            return
+        self._link_up = up
+        if not up:
+            self.last_error = reason
+            # The controller stops on a lost link; send the goal again once it is back.
+            self._sent = None
+            self._stopped = False
+        if self.on_link is not None:
+            self.on_link(up)
+
+    def forward(self) -> None:
+        """Send what the latest command and jog ask for, if it differs from what was sent."""
+        with self._cond:
+            command, jog = self._command, self._jog
+            self._dirty = False
+        if command is None and jog is None:
+            return
+        if command is not None and (command.stop or command.speed_fraction <= 0.0):
+            # Thesis 4.5: speed 0 still creeps, so a stop is sent instead.
+            if not self._stopped:
+                self._send_stop(command.reason or "speed 0")
+            return
+        speed = command.speed_fraction if command is not None else 1.0
+        T_goal: FloatArray | None
+        q_goal: FloatArray | None = None
+        if jog is not None:
+            T_goal, q_goal = jog.T_goal, jog.q_goal_rad
+            mode: MoveMode = "PTP"
+            speed = min(speed, jog.speed_fraction)
+        else:
+            assert command is not None
+            if command.goal is None:
+                return
+            T_goal = np.asarray(command.goal, dtype=np.float64)
+            mode = command.mode
+        speed = min(1.0, speed)
+        goal_bytes = T_goal if T_goal is not None else q_goal
+        assert goal_bytes is not None
+        key: _SendKey = (np.round(goal_bytes, 9).tobytes(), mode, round(speed, 6))
+        if key == self._sent or key == self._failed:
+            return
+        now = self.clock.now()
+        if now - self._last_write_s < self.period_s:
+            return  # sent after the next read (Thesis 4.5: 20 ms between writes)
+        self._last_write_s = now
+        try:
+            self.client.move(T_goal, q_goal_rad=q_goal, mode=mode, speed_fraction=speed)
+        except DeviceError as exc:
+            if not self.client.is_connected:
+                self._link(False, str(exc))  # sent again after the next successful read
+                return
+            self._failed = key
+            self.last_error = str(exc)
+            log.warning("goal refused by the controller: %s", exc)
+            return
+        except ProtocolError as exc:
+            self._failed = key
+            self.last_error = str(exc)
+            log.error("goal rejected as malformed: %s", exc)
+            return
+        self._sent = key
+        self._failed = None
+        self._stopped = False
+        self.goals_sent += 1
+
+    def _send_stop(self, reason: str) -> None:
+        try:
+            self.client.stop()
+        except (DeviceError, ProtocolError) as exc:
+            # Unsent stop: keep it pending; a lost link stops the robot on the controller.
+            self.last_error = str(exc)
+            if not self.client.is_connected:
+                self._link(False, str(exc))
+            log.warning("stop (%s) not delivered: %s", reason, exc)
+            return
+        log.info("stop sent: %s", reason)
+        self._stopped = True
+        self._sent = None
+        self._failed = None
+        self.stops_sent += 1
