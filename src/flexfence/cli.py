@@ -153,6 +153,47 @@ def _render(
     return recording, summary
 
 
+# --- robot-sim ---------------------------------------------------------------------
+
+
+@app.command("robot-sim")
+def robot_sim(
+    host: Annotated[str, typer.Option(help="Address to listen on.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port (0 = any free port).")] = 7070,
+    allow: Annotated[
+        list[str] | None,
+        typer.Option(help="Client address or CIDR that may control the robot (repeatable)."),
+    ] = None,
+    monitor: Annotated[
+        list[str] | None, typer.Option(help="Address that may connect read-only (repeatable).")
+    ] = None,
+    config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
+) -> None:
+    """Run the simulated robot controller speaking the XML protocol (docs/protocol.md)."""
+    import asyncio
+
+    from flexfence.robot.controller_sim import SimController, serve
+
+    cfg = _load_config(config)
+
+    def ready(controller: SimController) -> None:
+        typer.echo(f"simulated controller listening on {host}:{controller.port}", err=True)
+
+    try:
+        asyncio.run(
+            serve(
+                host,
+                port,
+                allow or ["127.0.0.1"],
+                monitor_clients=monitor or [],
+                robot=cfg.robot,
+                ready=ready,
+            )
+        )
+    except KeyboardInterrupt:
+        typer.echo("stopped", err=True)
+
+
 # --- bench -------------------------------------------------------------------------
 
 

@@ -1,0 +1,132 @@
+"""Speed of the perception pipeline on synthetic frames (issue 3, Quality and speed).
+
+The scene: a floor at about 4 m with 1 % distance noise, a background fused from
+noisy frames, a robot blob on the virtual base, two object blobs (people), and
+each frame's own noise. The full pipeline (intrusions through reachable space
+and metric distance) runs on one core; medians are reported in milliseconds.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from flexfence.config import PerceptionConfig
+from flexfence.frames import CameraModel
+from flexfence.perception.background import build_background
+from flexfence.perception.pipeline import PerceptionPipeline, Stages
+
+logger = logging.getLogger(__name__)
+
+SIZES: tuple[tuple[int, int], ...] = ((176, 144), (640, 480))
+
+
+def _disc(shape: tuple[int, int], centre: tuple[float, float], radius: float) -> NDArray[np.bool_]:
+    rows = np.arange(shape[0])[:, None] - centre[0]
+    cols = np.arange(shape[1])[None, :] - centre[1]
+    return np.asarray(rows**2 + cols**2 <= radius**2)
+
+
+def synthetic_scene(
+    width_px: int, height_px: int, rng: np.random.Generator, n_background: int = 20
+) -> tuple[CameraModel, PerceptionPipeline, list[tuple[NDArray[np.float32], NDArray[np.uint16]]]]:
+    """A camera, a pipeline with a fused background, and 40 frames with robot and people."""
+    camera = CameraModel.from_fov(width_px, height_px, 47.5, 39.6, camera_id="bench")
+    shape = camera.shape
+    z = np.float32(4.0)
+    floor = (z / camera.unit_rays[:, :, 2]).astype(np.float32)  # a flat floor 4 m below
+    amplitude = np.full(shape, 9000, np.uint16)
+
+    def noisy(d: NDArray[np.float32]) -> NDArray[np.float32]:
+        return (d * (1 + 0.0022 * rng.standard_normal(shape))).astype(np.float32)
+
+    stack = np.stack([noisy(floor) for _ in range(n_background)])
+    amps = np.broadcast_to(amplitude, stack.shape).copy()
+    background = build_background(stack, amps, camera)
+    scale = width_px / 176.0
+    base = (height_px * 0.5, width_px * 0.3)
+    base_radius = 9 * scale
+    pipeline = PerceptionPipeline(
+        camera,
+        background,
+        config=PerceptionConfig.model_validate({}),
+        base_centre_rc=base,
+        base_radius_px=base_radius,
+        stages=Stages(depiction=False, proximity=True, metric_distance=True, reachable=True),
+    )
+    frames = []
+    for k in range(40):
+        d = noisy(floor)
+        robot = _disc(shape, base, base_radius * 0.8)
+        arm_end = (base[0] - 25 * scale * np.cos(k / 7), base[1] + 25 * scale * np.sin(k / 7))
+        arm = np.zeros(shape, np.uint8)
+        cv2.line(
+            arm,
+            (int(base[1]), int(base[0])),
+            (int(arm_end[1]), int(arm_end[0])),
+            1,
+            thickness=max(2, int(6 * scale)),
+        )
+        robot |= arm.astype(bool)
+        d[robot] = floor[robot] - 1.2
+        for centre, radius in (
+            ((height_px * 0.3, width_px * (0.7 + 0.002 * k)), 10 * scale),
+            ((height_px * 0.75, width_px * 0.6), 8 * scale),
+        ):
+            person = _disc(shape, centre, radius)
+            d[person] = floor[person] - 1.7
+        dropouts = rng.random(shape) < 0.002
+        d[dropouts] = np.nan
+        frames.append((d, amplitude))
+    return camera, pipeline, frames
+
+
+def measure(width_px: int, height_px: int, repeats: int = 5, seed: int = 0) -> dict[str, float]:
+    """Median milliseconds per stage and ``total`` at one resolution."""
+    rng = np.random.default_rng(seed)
+    _, pipeline, frames = synthetic_scene(width_px, height_px, rng)
+    for d, a in frames[:5]:  # warm-up
+        pipeline.process_arrays(d, a)
+    samples: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        for i, (d, a) in enumerate(frames):
+            t0 = time.perf_counter()
+            result = pipeline.process_arrays(d, a, seq=i)
+            wall = (time.perf_counter() - t0) * 1e3
+            for stage, ms in result.timings_ms.items():
+                samples.setdefault(stage, []).append(ms)
+            samples.setdefault("wall", []).append(wall)
+    return {stage: float(np.median(values)) for stage, values in samples.items()}
+
+
+def run() -> dict[str, float]:
+    """Median full-pipeline milliseconds per frame at 176x144 and 640x480, on one core.
+
+    Per-stage medians are logged at INFO.
+    """
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        figures: dict[str, float] = {}
+        for width, height in SIZES:
+            stages = measure(width, height)
+            for stage, ms in stages.items():
+                logger.info("perception %dx%d %-16s %.3f ms", width, height, stage, ms)
+            figures[f"perception_{width}x{height}_ms"] = stages["wall"]
+        return figures
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def run_stages() -> dict[str, dict[str, float]]:
+    """Per-stage medians per resolution (for ``benchmarks/bench_perception.py``)."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return {f"{w}x{h}": measure(w, h) for w, h in SIZES}
+    finally:
+        cv2.setNumThreads(threads)
