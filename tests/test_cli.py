@@ -72,3 +72,59 @@ def test_config_check_reports_errors(tmp_path: Path) -> None:
     result = _run("config", "check", str(path))
     assert result.returncode == 2
     assert f"{path}:2: robot.port" in result.stderr
+
+
+def test_perceive_writes_per_frame_results(tmp_path: Path) -> None:
+    rec = tmp_path / "cross.npz"
+    assert _run("sim", "--scenario", "cross", "--seconds", "3", "--out", str(rec)).returncode == 0
+    out = tmp_path / "perceived.npz"
+    result = _run(
+        "perceive",
+        "--input",
+        str(rec),
+        "--background-frames",
+        "10",
+        "--base-centre",
+        "20,88",
+        "--base-radius",
+        "9",
+        "--out",
+        str(out),
+    )
+    assert result.returncode == 0, result.stderr
+    data = np.load(out)
+    assert data["intrusion"].shape == (20, 144, 176) and data["intrusion"].dtype == bool
+    assert data["regions"].dtype == np.int32
+    for key in ("robot_region", "object_count", "distance_px", "distance_m", "collision"):
+        assert data[key].shape == (20,)
+    assert (data["robot_region"] > 0).all()
+
+
+def test_perceive_refuses_bad_input(tmp_path: Path) -> None:
+    rec = tmp_path / "cross.npz"
+    assert _run("sim", "--scenario", "empty", "--seconds", "1", "--out", str(rec)).returncode == 0
+    bad_centre = _run(
+        "perceive",
+        "--input",
+        str(rec),
+        "--background-frames",
+        "5",
+        "--base-centre",
+        "twenty",
+        "--base-radius",
+        "9",
+        "--out",
+        str(tmp_path / "o"),
+    )
+    assert bad_centre.returncode == 2 and "ROW,COL" in bad_centre.stderr
+    too_many = _run(
+        "perceive",
+        "--input",
+        str(rec),
+        "--background-frames",
+        "50",
+        "--out",
+        str(tmp_path / "o.npz"),
+    )
+    assert too_many.returncode == 2 and "background" in too_many.stderr
+    assert not (tmp_path / "o.npz").exists()

@@ -153,6 +153,83 @@ def _render(
     return recording, summary
 
 
+# --- perceive ------------------------------------------------------------------------
+
+
+def _pixel_pair(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        row, col = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--base-centre must be ROW,COL (two numbers), got {text!r}") from None
+    return (row, col)
+
+
+@app.command()
+def perceive(
+    input_: Annotated[Path, typer.Option("--input", help="Recording (.npz) to study.")],
+    out: Annotated[Path, typer.Option(help="Write the per-frame results (.npz) here.")],
+    background: Annotated[
+        Path | None, typer.Option(help="Background file (default: build from the first frames).")
+    ] = None,
+    background_frames: Annotated[
+        int | None, typer.Option(help="Frames that build the background (default: 500).")
+    ] = None,
+    base_centre: Annotated[
+        str | None, typer.Option(help="Virtual robot base centre, pixels ROW,COL.")
+    ] = None,
+    base_radius: Annotated[float | None, typer.Option(help="Virtual base radius, pixels.")] = None,
+    offset_mm: Annotated[float, typer.Option(help="Offset filter (thesis 5.2.2.1).")] = 120.0,
+    config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
+) -> None:
+    """Run the perception pipeline over a recording (thesis 4.3, 5.1-5.5.3)."""
+    from flexfence.perception.background import load_background
+    from flexfence.perception.offline import perceive_recording
+    from flexfence.sensors.recording import read_recording, write_npz_atomic
+
+    if background is not None and background_frames is not None:
+        raise ConfigError("give --background FILE or --background-frames K, not both")
+    recording = read_recording(input_)
+    cfg = _load_config(config)
+    bg = load_background(background, recording.camera) if background is not None else None
+    bars: dict[str, Any] = {}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage not in bars:
+            for bar in bars.values():
+                bar.render_finish()
+            bars[stage] = typer.progressbar(length=total, label=stage, file=sys.stderr)
+        bars[stage].update(done - bars[stage].pos)
+
+    try:
+        result = perceive_recording(
+            recording.distance,
+            recording.amplitude,
+            recording.timestamp,
+            recording.camera,
+            background=bg,
+            background_frames=background_frames,
+            base_centre_rc=_pixel_pair(base_centre),
+            base_radius_px=base_radius,
+            offset_mm=offset_mm,
+            config=cfg.perception,
+            progress=progress,
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    finally:
+        for bar in bars.values():
+            bar.render_finish()
+    write_npz_atomic(out, result)
+    n = len(result["collision"])
+    found = int((result["object_count"] > 0).sum())
+    typer.echo(f"wrote {n} perceived frames to {out}")
+    typer.echo(f"frames with objects: {found} of {n}; collisions: {int(result['collision'].sum())}")
+    if found:
+        typer.echo(f"closest object: {np.nanmin(result['distance_m']):.3f} m")
+
+
 # --- robot-sim ---------------------------------------------------------------------
 
 

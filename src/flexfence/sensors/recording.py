@@ -89,6 +89,12 @@ def write_recording(path: str | Path, recording: Recording) -> Path:
         arrays["labels"] = recording.labels
     if recording.label_names is not None:
         arrays["label_names"] = np.array(json.dumps(recording.label_names))
+    return write_npz_atomic(path, arrays)
+
+
+def write_npz_atomic(path: str | Path, arrays: dict[str, NDArray[np.generic]]) -> Path:
+    """Write arrays to a compressed ``.npz`` atomically: a temporary file, then a rename."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
     try:

@@ -1,0 +1,1 @@
+"""Evaluation on the simulated cell: measured figures, never hard-coded ones."""
