@@ -4,6 +4,7 @@ import numpy as np
 
 from flexfence.config import CellConfig
 from flexfence.geometry.capsules import Capsule, min_capsule_distance
+from flexfence.robot import kinematics
 from flexfence.sim.scenario import load_builtin
 from flexfence.sim.scene import LABEL_OBJECT_FIRST, LABEL_PERSON_FIRST, LABEL_ROBOT
 from flexfence.sim.world import SimWorld
@@ -95,9 +96,14 @@ def test_robot_can_carry_a_reflective_tool_marker() -> None:
     from flexfence.sim.scene import LABEL_MARKER
 
     scenario = Scenario.model_validate(
-        {"name": "cal", "markers": True,
-         "robot": {"waypoints_deg": [[0.0, 30.0, 30.0, 0.0, 30.0, 0.0]],
-                   "tool_marker_radius_m": 0.05}}
+        {
+            "name": "cal",
+            "markers": True,
+            "robot": {
+                "waypoints_deg": [[0.0, 30.0, 30.0, 0.0, 30.0, 0.0]],
+                "tool_marker_radius_m": 0.05,
+            },
+        }
     )
     world = SimWorld(scenario, CellConfig())
     renders, truth = world.render(0.0)
@@ -108,5 +114,4 @@ def test_robot_can_carry_a_reflective_tool_marker() -> None:
     amplitude = renders[0].frame.amplitude
     assert np.median(amplitude[marker_pixels]) > 3 * np.median(amplitude[labels == 1])
     centre = world.tool_marker(truth.robot_joints_rad).a_m
-    assert np.allclose(centre, __import__("flexfence.robot.kinematics", fromlist=["x"]).forward(
-        world.arm, truth.robot_joints_rad)[:3, 3])
+    assert np.allclose(centre, kinematics.forward(world.arm, truth.robot_joints_rad)[:3, 3])

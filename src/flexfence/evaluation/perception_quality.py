@@ -92,8 +92,11 @@ def run_case(
             found += bool((objects & person).sum() >= 0.1 * person.sum())
         if progress is not None:
             progress(i + 1, frames)
-    return {"frames": float(frames), "frames_with_objects": float(with_objects),
-            "frames_person_found": float(found)}
+    return {
+        "frames": float(frames),
+        "frames_with_objects": float(with_objects),
+        "frames_person_found": float(found),
+    }
 
 
 def run(frames: int = 3000, seed: int = 0) -> dict[str, float]:
