@@ -16,13 +16,14 @@ from __future__ import annotations
 import re
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from flexfence.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
+ModelT = TypeVar("ModelT", bound=BaseModel)
 
 
 class _Frozen(BaseModel):
@@ -319,14 +320,22 @@ def read_toml(path: Path) -> tuple[dict[str, Any], str]:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
 
 
-def load_config(path: str | Path) -> CellConfig:
-    """Load and validate a cell config; every problem is reported with key path and line."""
+def load_toml_model(path: str | Path, model: type[ModelT], what: str) -> ModelT:
+    """Load a TOML file into ``model``; every problem is reported with key path and line.
+
+    ``what`` names the kind of file in the message ("invalid value(s)" of a config,
+    "problem(s) in scenario", ...).
+    """
     path = Path(path)
     data, text = read_toml(path)
     try:
-        return CellConfig.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(
-            f"{path}: {exc.error_count()} invalid value(s):\n"
-            + format_validation_error(exc, text, str(path))
+            f"{path}: {exc.error_count()} {what}:\n" + format_validation_error(exc, text, str(path))
         ) from exc
+
+
+def load_config(path: str | Path) -> CellConfig:
+    """Load and validate a cell config; every problem is reported with key path and line."""
+    return load_toml_model(path, CellConfig, "invalid value(s)")

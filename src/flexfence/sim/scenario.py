@@ -11,9 +11,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from flexfence.config import format_validation_error, read_toml
+from flexfence.config import load_toml_model
 from flexfence.errors import ConfigError
 
 Vec2 = tuple[float, float]
@@ -178,15 +178,7 @@ def builtin_names() -> list[str]:
 
 def load_scenario_file(path: str | Path) -> Scenario:
     """Load a scenario from a TOML file; problems raise :class:`ConfigError` with key and line."""
-    path = Path(path)
-    data, text = read_toml(path)
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(
-            f"{path}: {exc.error_count()} problem(s) in scenario:\n"
-            + format_validation_error(exc, text, str(path))
-        ) from exc
+    return load_toml_model(path, Scenario, "problem(s) in scenario")
 
 
 def load_builtin(name: str) -> Scenario:
