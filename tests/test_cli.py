@@ -128,3 +128,30 @@ def test_perceive_refuses_bad_input(tmp_path: Path) -> None:
     )
     assert too_many.returncode == 2 and "background" in too_many.stderr
     assert not (tmp_path / "o.npz").exists()
+
+
+def test_calibrate_json_reports_residuals_and_truth(tmp_path: Path) -> None:
+    import json
+
+    out = tmp_path / "cal.json"
+    result = _run("calibrate", "--method", "auto", "--json", "--frames", "20", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    for key in (
+        "rms_residual_mm",
+        "max_residual_mm",
+        "true_error_mm",
+        "true_error_deg",
+        "base_centre_error_px",
+    ):
+        assert key in report
+    assert report["true_error_mm"] < 10 and report["true_error_deg"] < 0.5
+    assert out.exists()
+
+
+def test_calibrate_refuses_collinear_manual_markers() -> None:
+    result = _run(
+        "calibrate", "--method", "three-point", "--frames", "20", "--marker-pixels", "1,1;1,2;1,3"
+    )
+    assert result.returncode == 2
+    assert "collinear" in result.stderr and "Traceback" not in result.stderr

@@ -230,6 +230,62 @@ def perceive(
         typer.echo(f"closest object: {np.nanmin(result['distance_m']):.3f} m")
 
 
+# --- calibrate -----------------------------------------------------------------------
+
+
+@app.command()
+def calibrate(
+    method: Annotated[
+        str, typer.Option(help="three-point (thesis 5.5.2) or auto (thesis 7.2).")
+    ] = "auto",
+    out: Annotated[Path | None, typer.Option(help="Write the calibration file here.")] = None,
+    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    frames: Annotated[int | None, typer.Option(help="Frames per marker / per pose.")] = None,
+    marker_pixels: Annotated[
+        str | None,
+        typer.Option(help="three-point: the balls' pixels by hand, 'r1,c1;r2,c2;r3,c3'."),
+    ] = None,
+    config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the simulated cell.")] = 0,
+) -> None:
+    """Calibrate camera to robot on the simulated cell and print the residuals."""
+    from flexfence.calibration import run_calibration
+
+    if method not in ("three-point", "auto"):
+        raise ConfigError(f"--method must be three-point or auto, got {method!r}")
+    pixels = None
+    if marker_pixels is not None:
+        pairs = [_pixel_pair(part) for part in marker_pixels.split(";")]
+        pixels = [(int(p[0]), int(p[1])) for p in pairs if p is not None]
+    report = run_calibration(
+        method,  # type: ignore[arg-type]
+        config=_load_config(config),
+        seed=seed,
+        frames=frames,
+        out_path=out,
+        marker_pixels=pixels,
+    )
+    if json_:
+        typer.echo(json.dumps(report, sort_keys=True))
+        return
+    typer.echo(f"method {report['method']}: {report['n_points']} points")
+    for i, residual in enumerate(report["residuals_mm"], start=1):
+        typer.echo(f"  point {i:2d}: residual {residual:7.2f} mm")
+    row, col = report["base_centre_rc"]
+    typer.echo(f"rms {report['rms_residual_mm']:.2f} mm, max {report['max_residual_mm']:.2f} mm")
+    typer.echo(
+        f"base centre (row, col) ({row:.2f}, {col:.2f}), radius {report['base_radius_px']:.1f} px"
+    )
+    if "true_error_mm" in report:
+        typer.echo(
+            f"against the simulation's truth: {report['true_error_mm']:.2f} mm, "
+            f"{report['true_error_deg']:.3f} deg, base centre "
+            f"{report['base_centre_error_px']:.2f} px"
+        )
+    if out is not None:
+        typer.echo(f"wrote {out}")
+
+
 # --- robot-sim ---------------------------------------------------------------------
 
 
