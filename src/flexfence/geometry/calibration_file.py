@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +33,7 @@ from flexfence.geometry.transforms import (
     least_squares_transform,
     three_point_transform,
 )
+from flexfence.persistence import atomic_open
 
 FORMAT_VERSION = 1
 KIND = "flexfence.calibration"
@@ -158,17 +157,8 @@ def save_calibration(record: CalibrationRecord, path: str | Path) -> Path:
     payload = _payload(record)
     document = dict(payload, sha256=_checksum(payload))
     text = json.dumps(document, indent=2, sort_keys=True) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "w") as handle:
+        handle.write(text)
     return path
 
 

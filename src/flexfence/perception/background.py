@@ -17,8 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
-import tempfile
 import time
 import zipfile
 from collections.abc import Callable
@@ -31,6 +29,7 @@ from numpy.typing import NDArray
 
 from flexfence.errors import DataFileError
 from flexfence.frames import CameraModel, Frame
+from flexfence.persistence import atomic_open
 
 logger = logging.getLogger(__name__)
 
@@ -412,22 +411,13 @@ def save_background(background: Background, path: str | Path) -> Path:
     arrays["unusable"] = background.unusable
     metadata_json = json.dumps(_metadata(background), sort_keys=True)
     checksum = _checksum(metadata_json, arrays)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(
-                handle,
-                metadata=np.array(metadata_json),
-                checksum=np.array(checksum),
-                **arrays,  # type: ignore[arg-type]
-            )
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as handle:
+        np.savez(
+            handle,
+            metadata=np.array(metadata_json),
+            checksum=np.array(checksum),
+            **arrays,  # type: ignore[arg-type]
+        )
     return path
 
 

@@ -16,8 +16,6 @@ Readers accept files from other sources: no labels, and only ``fov_deg``.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -28,6 +26,7 @@ from numpy.typing import NDArray
 
 from flexfence.errors import DataFileError
 from flexfence.frames import CameraModel, Frame
+from flexfence.persistence import atomic_open
 
 FORMAT = "flexfence-recording/1"
 
@@ -94,17 +93,9 @@ def write_recording(path: str | Path, recording: Recording) -> Path:
 
 def write_npz_atomic(path: str | Path, arrays: dict[str, NDArray[np.generic]]) -> Path:
     """Write arrays to a compressed ``.npz`` atomically: a temporary file, then a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    with atomic_open(path, "wb") as handle:
+        np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
+    return Path(path)
 
 
 def _require(data: np.lib.npyio.NpzFile, key: str, path: Path) -> NDArray[np.generic]:

@@ -1,0 +1,22 @@
+"""Atomic writes: all or nothing."""
+
+from pathlib import Path
+
+import pytest
+
+from flexfence.persistence import atomic_open
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path: Path) -> None:
+    target = tmp_path / "data.bin"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError), atomic_open(target) as handle:
+        handle.write(b"half")
+        raise RuntimeError("disk full")
+    assert target.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data.bin"]
+
+
+def test_only_whole_file_modes() -> None:
+    with pytest.raises(ValueError, match="whole files"), atomic_open("x", "a"):
+        pass
