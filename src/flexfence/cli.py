@@ -291,8 +291,12 @@ def calibrate(
 
 @app.command("robot-sim")
 def robot_sim(
-    host: Annotated[str, typer.Option(help="Address to listen on.")] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="TCP port (0 = any free port).")] = 7070,
+    host: Annotated[
+        str | None, typer.Option(help="Address to listen on (config: robot.host).")
+    ] = None,
+    port: Annotated[
+        int | None, typer.Option(help="TCP port, 0 = any free one (config: robot.port).")
+    ] = None,
     allow: Annotated[
         list[str] | None,
         typer.Option(help="Client address or CIDR that may control the robot (repeatable)."),
@@ -307,19 +311,20 @@ def robot_sim(
 
     from flexfence.robot.controller_sim import SimController, serve
 
-    cfg = _load_config(config)
+    robot = _load_config(config).robot
+    listen_host = host if host is not None else robot.host
 
     def ready(controller: SimController) -> None:
-        typer.echo(f"simulated controller listening on {host}:{controller.port}", err=True)
+        typer.echo(f"simulated controller listening on {listen_host}:{controller.port}", err=True)
 
     try:
         asyncio.run(
             serve(
-                host,
-                port,
-                allow or ["127.0.0.1"],
-                monitor_clients=monitor or [],
-                robot=cfg.robot,
+                listen_host,
+                port if port is not None else robot.port,
+                allow or list(robot.allowed_clients),
+                monitor_clients=monitor or list(robot.monitor_clients),
+                robot=robot,
                 ready=ready,
             )
         )

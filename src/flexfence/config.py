@@ -169,6 +169,12 @@ class PerceptionConfig(_Frozen):
     min_amplitude: float = Field(
         0.0, ge=0.0, description="Pixels with amplitude below this count as invalid."
     )
+    background_max_invalid_fraction: float = Field(
+        0.5,
+        ge=0.0,
+        lt=1.0,
+        description="A background pixel invalid in more of its frames is unusable (5.2.1).",
+    )
     max_frame_age_s: float = Field(
         0.3, gt=0.0, description="Older frames are stale and cause a protective stop."
     )
@@ -218,6 +224,19 @@ class RobotConfig(_Frozen):
     payload_kg: float = Field(16.0, ge=0.0, description="Rated payload (thesis 3.1).")
     host: str = Field("127.0.0.1", description="Controller address.")
     port: int = Field(7070, ge=1, le=65535, description="Controller TCP port.")
+    allowed_clients: tuple[str, ...] = Field(
+        ("127.0.0.1",),
+        description="Addresses or CIDR networks that may control the robot (thesis 3.5).",
+    )
+    monitor_clients: tuple[str, ...] = Field(
+        (), description="Further addresses or networks that may connect read-only."
+    )
+    watchdog_ms: float = Field(
+        500.0,
+        gt=0.0,
+        description="Silence of the controlling client after which the controller stops the "
+        "robot (not in the thesis: its controller kept the last command).",
+    )
 
 
 class SimConfig(_Frozen):

@@ -108,6 +108,7 @@ def perceive_recording(
             k,
             blur_kernel_px=cfg.blur_kernel_px,
             min_amplitude=cfg.min_amplitude,
+            max_invalid_fraction=cfg.background_max_invalid_fraction,
             progress=None
             if progress is None
             else lambda done, total: progress("background", done, total),

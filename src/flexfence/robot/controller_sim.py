@@ -69,7 +69,12 @@ class ControllerSimConfig(BaseModel):
 
     @classmethod
     def from_robot(cls, robot: RobotConfig, **overrides: object) -> ControllerSimConfig:
-        values: dict[str, object] = {"cycle_s": robot.loop_period_ms / 1000.0}
+        values: dict[str, object] = {
+            "cycle_s": robot.loop_period_ms / 1000.0,
+            "watchdog_s": robot.watchdog_ms / 1000.0,
+            "allowed_clients": robot.allowed_clients,
+            "monitor_clients": robot.monitor_clients,
+        }
         values.update(overrides)
         return cls.model_validate(values)
 
