@@ -20,3 +20,15 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path: Path) -> 
 def test_only_whole_file_modes() -> None:
     with pytest.raises(ValueError, match="whole files"), atomic_open("x", "a"):
         pass
+
+
+def test_the_file_gets_the_usual_permissions(tmp_path: Path) -> None:
+    import os
+
+    umask = os.umask(0o022)
+    try:
+        with atomic_open(tmp_path / "f.bin") as handle:
+            handle.write(b"x")
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "f.bin").stat().st_mode & 0o777 == 0o644
