@@ -155,3 +155,59 @@ def test_calibrate_refuses_collinear_manual_markers() -> None:
     )
     assert result.returncode == 2
     assert "collinear" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_perceive_saves_a_background_that_a_later_run_loads(tmp_path: Path) -> None:
+    rec = tmp_path / "cross.npz"
+    assert _run("sim", "--scenario", "cross", "--seconds", "2", "--out", str(rec)).returncode == 0
+    bg = tmp_path / "background.npz"
+    first = _run(
+        "perceive",
+        "--input",
+        str(rec),
+        "--background-frames",
+        "8",
+        "--save-background",
+        str(bg),
+        "--out",
+        str(tmp_path / "a.npz"),
+    )
+    assert first.returncode == 0, first.stderr
+    assert np.load(tmp_path / "a.npz")["intrusion"].shape[0] == 12
+    second = _run(
+        "perceive", "--input", str(rec), "--background", str(bg), "--out", str(tmp_path / "b.npz")
+    )
+    assert second.returncode == 0, second.stderr
+    a, b = np.load(tmp_path / "a.npz"), np.load(tmp_path / "b.npz")
+    assert np.array_equal(a["intrusion"], b["intrusion"][8:])
+    other = tmp_path / "other.npz"
+    assert (
+        _run(
+            "sim",
+            "--scenario",
+            "cross",
+            "--seconds",
+            "1",
+            "--out",
+            str(other),
+            "--config",
+            str(_small_camera(tmp_path)),
+        ).returncode
+        == 0
+    )
+    refused = _run(
+        "perceive", "--input", str(other), "--background", str(bg), "--out", str(tmp_path / "c.npz")
+    )
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr
+
+
+def _small_camera(tmp_path: Path) -> Path:
+    path = tmp_path / "small.toml"
+    path.write_text("[[cameras]]\nwidth_px = 88\nheight_px = 72\n")
+    return path
+
+
+def test_usage_errors_exit_2_without_a_traceback() -> None:
+    result = _run("sim", "--bogus")
+    assert result.returncode == 2
+    assert "No such option" in result.stderr and "Traceback" not in result.stderr

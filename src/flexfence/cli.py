@@ -181,18 +181,43 @@ def perceive(
     ] = None,
     base_radius: Annotated[float | None, typer.Option(help="Virtual base radius, pixels.")] = None,
     offset_mm: Annotated[float, typer.Option(help="Offset filter (thesis 5.2.2.1).")] = 120.0,
+    save_background: Annotated[
+        Path | None, typer.Option(help="Also save the background built from the first frames.")
+    ] = None,
     config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
 ) -> None:
     """Run the perception pipeline over a recording (thesis 4.3, 5.1-5.5.3)."""
-    from flexfence.perception.background import load_background
+    from flexfence.perception.background import build_background, load_background
+    from flexfence.perception.background import save_background as write_background
     from flexfence.perception.offline import perceive_recording
     from flexfence.sensors.recording import read_recording, write_npz_atomic
 
-    if background is not None and background_frames is not None:
+    if background is not None and (background_frames is not None or save_background):
         raise ConfigError("give --background FILE or --background-frames K, not both")
     recording = read_recording(input_)
     cfg = _load_config(config)
     bg = load_background(background, recording.camera) if background is not None else None
+    distance, amplitude, timestamp = recording.distance, recording.amplitude, recording.timestamp
+    if save_background is not None:
+        # Build the background here, keep it, and perceive only the frames after it.
+        k = cfg.perception.background_frames if background_frames is None else background_frames
+        if not 0 < k < len(recording):
+            raise ConfigError(
+                f"the recording has {len(recording)} frames: cannot build a background from {k}"
+            )
+        p = cfg.perception
+        bg = build_background(
+            distance[:k],
+            amplitude[:k],
+            recording.camera,
+            blur_kernel_px=p.blur_kernel_px,
+            min_amplitude=p.min_amplitude,
+            max_invalid_fraction=p.background_max_invalid_fraction,
+        )
+        write_background(bg, save_background)
+        typer.echo(f"wrote background of {k} frames to {save_background}")
+        distance, amplitude, timestamp = distance[k:], amplitude[k:], timestamp[k:]
+        background_frames = None
     bars: dict[str, Any] = {}
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -204,9 +229,9 @@ def perceive(
 
     try:
         result = perceive_recording(
-            recording.distance,
-            recording.amplitude,
-            recording.timestamp,
+            distance,
+            amplitude,
+            timestamp,
             recording.camera,
             background=bg,
             background_frames=background_frames,
@@ -362,12 +387,13 @@ def main() -> None:
         raise SystemExit(2) from None
     except typer.Abort:
         raise SystemExit(1) from None
-    except Exception as exc:  # click usage errors carry their own exit code
-        import click
-
-        if isinstance(exc, click.ClickException):
-            exc.show()
-            raise SystemExit(exc.exit_code) from None
+    except Exception as exc:
+        # Usage errors (typer's click exceptions) know how to show themselves and their exit
+        # code; anything else is a bug and keeps its traceback.
+        show, code = getattr(exc, "show", None), getattr(exc, "exit_code", None)
+        if callable(show) and isinstance(code, int):
+            show()
+            raise SystemExit(code) from None
         raise
 
 
