@@ -85,9 +85,9 @@ def test_perceive_writes_per_frame_results(tmp_path: Path) -> None:
         "--background-frames",
         "10",
         "--base-centre",
-        "20,88",
+        "46,88",
         "--base-radius",
-        "9",
+        "12",
         "--out",
         str(out),
     )
