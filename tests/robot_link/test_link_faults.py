@@ -225,7 +225,10 @@ def _exchange(port: int, payload: bytes) -> list[p.Reply]:
                 assert isinstance(event, bytes), event
                 reply = p.parse_reply(event)
                 if reply.stamp == SENTINEL_STAMP:
-                    assert reply.ok and reply.values == (("STATE", "IDLE"),)
+                    # Still answering a valid request. The state may be STOPPED: any
+                    # connection may stop the robot, and a mutated message can be a stop.
+                    assert reply.ok and reply.values[0][0] == "STATE"
+                    assert reply.values[0][1] in p.MOTION_STATES
                     return replies
                 replies.append(reply)
 
