@@ -16,6 +16,7 @@ from flexfence.robot import protocol as p
 from flexfence.robot.client import LinkState, RobotClient
 from flexfence.robot.controller_sim import ControllerSimConfig, ControllerThread
 from flexfence.robot.motion import ErrorState, MotionConfig
+from robot_link.fuzzing import mutate, mutations
 
 VALID = [
     p.encode_request(p.Request(1, (p.ReadSymbol("POSE"), p.ReadSymbol("STATE")))),
@@ -33,31 +34,6 @@ VALID = [
     p.encode_request(p.Request(4, (p.Status(),))),
     p.encode_request(p.Request(5, (p.Control("claim"),))),
 ]
-
-
-def _mutate(data: bytes, ops: list[tuple[int, int, int]]) -> bytes:
-    out = bytearray(data)
-    for kind, pos, byte in ops:
-        if not out:
-            out.append(byte)
-            continue
-        i = pos % len(out)
-        if kind == 0:
-            out[i] = byte
-        elif kind == 1:
-            del out[i]
-        elif kind == 2:
-            out.insert(i, byte)
-        else:
-            del out[i:]
-    return bytes(out)
-
-
-mutations = st.lists(
-    st.tuples(st.integers(0, 3), st.integers(0, 10_000), st.integers(0, 255)),
-    min_size=1,
-    max_size=6,
-)
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
@@ -242,7 +218,7 @@ def _exchange(port: int, payload: bytes) -> list[p.Reply]:
 def test_live_server_answers_mutated_messages(
     fuzz_server: ControllerThread, base: bytes, ops: list[tuple[int, int, int]]
 ) -> None:
-    payload = _mutate(base, ops)
+    payload = mutate(base, ops)
     replies = _exchange(fuzz_server.port, payload)
     if payload.strip():
         assert replies, "no reply to a mutated message"

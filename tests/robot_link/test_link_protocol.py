@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from flexfence.errors import ProtocolError
 from flexfence.robot import protocol as p
+from robot_link.fuzzing import mutate, mutations
 
 VALID = [
     p.encode_request(p.Request(1, (p.ReadSymbol("POSE"), p.ReadSymbol("STATE")))),
@@ -139,37 +140,12 @@ def test_pose_conversion_round_trip() -> None:
     np.testing.assert_allclose(back, pose, atol=1e-9)
 
 
-def _mutate(data: bytes, ops: list[tuple[int, int, int]]) -> bytes:
-    out = bytearray(data)
-    for kind, pos, byte in ops:
-        if not out:
-            out.append(byte)
-            continue
-        i = pos % len(out)
-        if kind == 0:
-            out[i] = byte
-        elif kind == 1:
-            del out[i]
-        elif kind == 2:
-            out.insert(i, byte)
-        else:
-            del out[i:]
-    return bytes(out)
-
-
-mutations = st.lists(
-    st.tuples(st.integers(0, 3), st.integers(0, 10_000), st.integers(0, 255)),
-    min_size=1,
-    max_size=6,
-)
-
-
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(base=st.sampled_from(VALID), ops=mutations)
 def test_parser_never_fails_other_than_protocol_error_on_mutations(
     base: bytes, ops: list[tuple[int, int, int]]
 ) -> None:
-    frame = _mutate(base, ops)
+    frame = mutate(base, ops)
     try:
         p.parse_request(frame)
     except ProtocolError:
