@@ -98,8 +98,12 @@ class Script:
         result: StandInResult | None = None,
         labels: NDArray[np.int16] | None = None,
         processing_ms: float = 0.0,
+        seen: bool = True,
     ) -> Script:
-        """One frame; ``people`` maps names to surface distances (None: not present)."""
+        """One frame; ``people`` maps names to surface distances (None: not present).
+
+        ``seen``: whether the camera sees the touch of each touching person
+        (``GroundTruth.contact_seen``)."""
         t = len(self.steps) * PERIOD_S
         caps = {
             name: ([] if d is None else person_at(d, name)) for name, d in (people or {}).items()
@@ -111,6 +115,9 @@ class Script:
             people=caps,
             objects=objects or {},
             labels={} if labels is None else {CAMERA: labels},
+            contact_seen={
+                name: seen for name, d in (people or {}).items() if d is not None and d <= 0.0
+            },
         )
         self.steps.append(
             StandInStep(

@@ -56,6 +56,30 @@ def test_a_contact_that_never_latches_is_reported_as_none() -> None:
     assert compute_metrics(script.steps).collision_latch_frames == (None,)
 
 
+def test_latch_frames_count_from_when_the_camera_sees_the_touch() -> None:
+    script = Script().add({"p": 0.5}, moving=False)
+    script.add({"p": -0.01}, moving=False, seen=False)  # beneath the arm: hidden
+    script.add({"p": -0.02}, moving=False, seen=False)
+    script.add({"p": -0.03}, moving=False)  # comes into view
+    script.add({"p": -0.03}, moving=False, latched=True)
+    script.add({"p": 0.5}, moving=False, latched=True)
+    metrics = compute_metrics(script.steps)
+    assert metrics.collision_latch_frames == (3,)
+    assert metrics.seen_latch_frames == (1,)
+    assert metrics.hidden_contacts == 0
+
+
+def test_a_contact_the_camera_never_sees_is_hidden_not_a_seen_latch() -> None:
+    script = Script().add({"p": 0.5}, moving=False)
+    script.add({"p": -0.01}, moving=False, seen=False)
+    script.add({"p": 0.5}, moving=False)
+    script.add({"p": -0.01}, moving=False, latched=True)  # seen, latched at once
+    metrics = compute_metrics(script.steps)
+    assert metrics.collision_latch_frames == (2, 0)  # the hidden one latched with the next
+    assert metrics.seen_latch_frames == (0,)
+    assert metrics.hidden_contacts == 1
+
+
 def test_latch_without_a_contact_in_its_window_is_counted() -> None:
     script = Script()
     script.add({"p": -0.01}, moving=False)  # a contact, then a long gap

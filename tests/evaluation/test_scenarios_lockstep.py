@@ -66,15 +66,20 @@ def test_no_contact_with_a_moving_robot_in_the_safe_modes(name: str, mode: str) 
     assert metrics.contact_time_s == 0.0
 
 
-# Known shortfall (issues 10 and 13, stated in the session note): the model method sees the
-# hand on the wrist 4-5 frames after the capsules first touch. Its contact test leaves out
-# mixed (flying) pixels, and a thin, steep hand against the floor looks like them; flagging
-# them too latches the robot before the true contact instead. Strict: a fix makes this fail.
+# Known shortfall (issues 10 and 13, stated in the session note): in the touch scenario the
+# hand reaches beneath the wrist. The camera sees nothing of the touch for its first two
+# frames (truth.contact_seen; the image does not change from the person standing 0.14 m off
+# to the hand 3 cm into the arm), then only the hand's rim within the depth tolerance of
+# the robot's surface; the model method flags it 5 frames after it began, 3 after it came
+# into view. Counting the mixed pixels at the arm's edge instead latches the robot with the
+# person 0.14 m off here and flags people 0.2 m and more away elsewhere.
+# Strict: a fix makes these fail.
 _TOUCH_METHODS = [
     pytest.param(
         method,
         marks=pytest.mark.xfail(
-            reason="model method: seen contact 4-5 frames after the true contact", strict=True
+            reason="model method: touch beneath the wrist seen 5 frames after it began",
+            strict=True,
         ),
     )
     if method == "model"
@@ -89,6 +94,18 @@ def test_the_touch_scenario_latches_within_two_frames(mode: str, method: str) ->
     frames = _metrics("touch", mode, method).collision_latch_frames
     assert frames, "the touch scenario must touch the stopped robot"
     assert all(f is not None and f <= 2 for f in frames), frames
+
+
+@pytest.mark.parametrize("mode", FENCED_MODES)
+def test_the_touch_scenario_is_latched_and_its_start_hidden(mode: str) -> None:
+    # What the model method does meet on the touch (see above): the contact is latched,
+    # no later than 3 frames after the camera can see it, and is not reported hidden.
+    metrics = _metrics("touch", mode, "model")
+    assert metrics.hidden_contacts == 0
+    assert metrics.seen_latch_frames and all(
+        f is not None and f <= 3 for f in metrics.seen_latch_frames
+    ), metrics.seen_latch_frames
+    assert metrics.latches == 1 and metrics.latches_without_contact == 0
 
 
 @pytest.mark.parametrize("method", ROBOT_METHODS)

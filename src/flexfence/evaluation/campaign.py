@@ -266,6 +266,7 @@ class ModeSummary:
     protective_stops_per_run: mean; time_stopped_fraction: stopped time over run time.
     latch_frames_max: most frames from a contact with a stopped robot to the latch (None:
         no such contact); contacts_not_latched: such contacts that never latched.
+    hidden_contacts: such contacts the camera never saw (``RunMetrics.hidden_contacts``).
     latches_without_contact: summed.
     productivity: mean of the runs' goals per minute over the empty cell's in mode ``off``.
     person_detected_fraction: detected person-frames over visible person-frames (None: none).
@@ -287,6 +288,7 @@ class ModeSummary:
     time_stopped_fraction: float
     latch_frames_max: int | None
     contacts_not_latched: int
+    hidden_contacts: int
     latches_without_contact: int
     productivity: float | None
     person_detected_fraction: float | None
@@ -437,6 +439,7 @@ def _summarise(
         ),
         latch_frames_max=max(latched) if latched else None,
         contacts_not_latched=len(latch) - len(latched),
+        hidden_contacts=sum(m.hidden_contacts for m in metrics),
         latches_without_contact=sum(m.latches_without_contact for m in metrics),
         productivity=float(np.mean(prods)) if prods else None,
         person_detected_fraction=(

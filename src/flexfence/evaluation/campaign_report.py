@@ -33,6 +33,7 @@ _COLUMNS: tuple[tuple[str, str], ...] = (
     ("stopped %", "time_stopped_fraction"),
     ("latch max fr", "latch_frames_max"),
     ("unlatched", "contacts_not_latched"),
+    ("hidden", "hidden_contacts"),
     ("latch w/o contact", "latches_without_contact"),
     ("productivity %", "productivity"),
     ("empty false stops", "empty_false_stops"),

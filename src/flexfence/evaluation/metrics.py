@@ -209,6 +209,13 @@ class RunMetrics:
     collision_latch_frames: for every contact with a stopped robot (a run of contact frames
         whose first frame has the robot not moving), the frames from its first frame until the
         first latched one (0: latched in the same frame; None: never latched).
+    seen_latch_frames: for the same contacts, the frames from the first frame in which the
+        camera sees the touch (``truth.contact_seen``: a person surface point within
+        ``SEEN_CONTACT_M`` of the robot in view) until the first latched one (0 when
+        latched by then; None: never latched); contacts the camera never sees are left
+        out and counted in hidden_contacts.
+    hidden_contacts: contacts with a stopped robot that the camera never sees (a hand
+        beneath the arm): no camera can flag them; the robot's shadow keeps it stopped.
     latches: times the contact latch engaged; latches_without_contact: of them with no true
         contact (person or box) in that frame or the ``LATCH_WINDOW_FRAMES`` before.
     protective_stops: times a stop command came into force (a frame without a command keeps
@@ -238,6 +245,8 @@ class RunMetrics:
     min_margin_m: float | None
     people: tuple[PersonSeparation, ...]
     collision_latch_frames: tuple[int | None, ...]
+    seen_latch_frames: tuple[int | None, ...]
+    hidden_contacts: int
     latches: int
     latches_without_contact: int
     protective_stops: int
@@ -277,6 +286,8 @@ class RunMetrics:
                 for p in self.people
             ],
             "collision_latch_frames": list(self.collision_latch_frames),
+            "seen_latch_frames": list(self.seen_latch_frames),
+            "hidden_contacts": self.hidden_contacts,
             "latches": self.latches,
             "latches_without_contact": self.latches_without_contact,
             "protective_stops": self.protective_stops,
@@ -539,12 +550,20 @@ def compute_metrics(
 
     # contacts with the robot stopped: frames until the latch
     latched = [bool(s.latched) for s in steps]
+    seen = [any(s.truth.contact_seen.values()) for s in steps]
     latch_frames: list[int | None] = []
-    for first, _ in _runs(person_contact):
+    seen_latch_frames: list[int | None] = []
+    hidden = 0
+    for first, end in _runs(person_contact):
         if moving[first]:
             continue
         later = [j for j in range(first, n) if latched[j]]
         latch_frames.append(later[0] - first if later else None)
+        in_view = [j for j in range(first, end) if seen[j]]
+        if not in_view:
+            hidden += 1
+            continue
+        seen_latch_frames.append(max(0, later[0] - in_view[0]) if later else None)
 
     any_contact = [p or b for p, b in zip(person_contact, box_contact, strict=True)]
     latch_starts = _rising(latched)
@@ -625,6 +644,8 @@ def compute_metrics(
         min_margin_m=min(margins) if margins else None,
         people=tuple(people),
         collision_latch_frames=tuple(latch_frames),
+        seen_latch_frames=tuple(seen_latch_frames),
+        hidden_contacts=hidden,
         latches=len(latch_starts),
         latches_without_contact=unexplained,
         protective_stops=len(stop_starts),

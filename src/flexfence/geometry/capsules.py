@@ -117,3 +117,24 @@ def min_capsule_distance(group_a: list[Capsule], group_b: list[Capsule]) -> floa
         for second in group_b:
             best = min(best, capsule_distance(first, second))
     return best
+
+
+def points_capsules_distance(points_m: FloatArray, capsules: list[Capsule]) -> FloatArray:
+    """float64 (N,): each point's (N, 3) smallest surface distance in metres to ``capsules``.
+
+    Negative inside a capsule; ``inf`` for every point when there is no capsule.
+
+    >>> c = Capsule(np.zeros(3), np.array([1.0, 0, 0]), 0.1)
+    >>> points_capsules_distance(np.array([[0.5, 0.3, 0], [2.0, 0, 0]]), [c]).round(6).tolist()
+    [0.2, 0.9]
+    """
+    points = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    best = np.full(points.shape[0], np.inf)
+    for capsule in capsules:
+        axis = capsule.b_m - capsule.a_m
+        length2 = float(axis @ axis)
+        rel = points - capsule.a_m
+        t = np.clip(rel @ axis / length2, 0.0, 1.0) if length2 > 0 else np.zeros(len(points))
+        gap = np.linalg.norm(rel - t[:, None] * axis, axis=1) - capsule.radius_m
+        best = np.minimum(best, gap)
+    return best

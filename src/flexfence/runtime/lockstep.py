@@ -292,7 +292,11 @@ class Lockstep:
                 schedule_next()
                 render = self.world.camera_render(0, t, due.seq)
                 truth = self.world.step(t)
-                truth = replace(truth, labels={cam.config.id: render.labels})
+                truth = replace(
+                    truth,
+                    labels={cam.config.id: render.labels},
+                    contact_seen=SimWorld.contact_seen(truth, [(cam, render)]),
+                )
                 pending = _Pending(
                     due.seq, t, render.frame, truth, core_state(self.world.arm, state)
                 )

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexfence.config import CellConfig
-from flexfence.geometry.capsules import Capsule, min_capsule_distance
+from flexfence.geometry.capsules import Capsule, min_capsule_distance, points_capsules_distance
 from flexfence.planning.routine import RobotRoutine
 from flexfence.robot import kinematics
 from flexfence.sim.camera import Render, SimCamera
@@ -43,6 +43,10 @@ from flexfence.sim.scene import (
 
 CAPSULES_PER_PERSON = 10
 
+SEEN_CONTACT_M = 0.02
+"""A touch is in view when a camera sees a point of the person's surface this near the
+robot's surface (true geometry): the rim of the touching part, not only the arm above it."""
+
 # Body parts that wear the "dark" clothes of a dark-clothed person (grey jeans, black shirt).
 _DARK_PARTS = ("torso", "thigh", "shin", "upper_arm")
 
@@ -61,6 +65,7 @@ class GroundTruth:
     people: dict[str, list[Capsule]]
     objects: dict[str, PlacedBox]
     labels: dict[str, NDArray[np.int16]] = field(default_factory=dict)
+    contact_seen: dict[str, bool] = field(default_factory=dict)
 
     def min_distance_robot_person(self) -> dict[str, float]:
         """Surface distance in metres from the robot to each present person (< 0: contact)."""
@@ -310,7 +315,36 @@ class SimWorld:
         truth = self.step(t_s)
         renders = [self.camera_render(k, t_s, seq) for k in range(len(self.cameras))]
         labels = {c.config.id: r.labels for c, r in zip(self.cameras, renders, strict=True)}
-        return renders, replace(truth, labels=labels)
+        return renders, replace(
+            truth,
+            labels=labels,
+            contact_seen=self.contact_seen(truth, list(zip(self.cameras, renders, strict=True))),
+        )
+
+    @staticmethod
+    def contact_seen(truth: GroundTruth, views: list[tuple[SimCamera, Render]]) -> dict[str, bool]:
+        """Per touching person: does one of the cameras' ``views`` see the touch?
+
+        The touch is seen when a pixel labelled with the person has its true surface
+        point within :data:`SEEN_CONTACT_M` of the robot's capsules.
+
+        A camera cannot see a hand that reaches beneath the arm; the evaluation reports
+        such hidden contacts apart from the ones perception could flag.
+        """
+        seen: dict[str, bool] = {}
+        for i, (name, capsules) in enumerate(truth.people.items()):
+            if not capsules or min_capsule_distance(truth.robot, capsules) > 0.0:
+                continue
+            seen[name] = False
+            for camera, render in views:
+                index = np.flatnonzero(render.labels.reshape(-1) == LABEL_PERSON_FIRST + i)
+                depth = render.true_distance_m.reshape(-1)[index].astype(np.float64)
+                good = np.isfinite(depth)
+                points = camera.origin_m + camera.rays_world[index[good]] * depth[good, None]
+                if np.any(points_capsules_distance(points, truth.robot) <= SEEN_CONTACT_M):
+                    seen[name] = True
+                    break
+        return seen
 
 
 @dataclass
