@@ -530,7 +530,10 @@ def safety(
     position_uncertainty_mm: Annotated[
         float | None, typer.Option(help="Z_d given instead of measured, mm.")
     ] = None,
-    robot_uncertainty_mm: Annotated[float, typer.Option(help="Z_r, mm.")] = 0.0,
+    robot_uncertainty_mm: Annotated[
+        float | None,
+        typer.Option(help="Z_r, mm (default: config planning.robot_uncertainty_mm)."),
+    ] = None,
     human_speed_mm_s: Annotated[
         float, typer.Option(help="ISO/TS 15066 human approach speed v_h, mm/s.")
     ] = 1600.0,
@@ -550,8 +553,12 @@ def safety(
         return
     if detection_capability_mm is None:
         raise ConfigError("--detection-capability-mm is required")
-    if robot_speed_mm_s is None:
-        robot_speed_mm_s = _load_config(config).robot.reduced_tcp_speed_mm_s
+    if robot_speed_mm_s is None or robot_uncertainty_mm is None:
+        cell = _load_config(config)
+        if robot_speed_mm_s is None:
+            robot_speed_mm_s = cell.robot.reduced_tcp_speed_mm_s
+        if robot_uncertainty_mm is None:
+            robot_uncertainty_mm = cell.planning.robot_uncertainty_mm
     try:
         summary = summarise_stop_times(read_stop_times(stop_times)) if stop_times else None
         sensing = None

@@ -38,8 +38,14 @@ def test_thesis_figures(T_ms: str, S_mm: float, S_R_mm: float) -> None:
     )
     assert abs(out["S_mm"] - S_mm) < 0.1 and abs(out["S_with_robot_mm"] - S_R_mm) < 0.1
     assert out["K_mm_s"] == 1600 and out["C_mm"] == 48
-    assert abs(out["S_p_mm"] - S_R_mm) < 0.1  # TS 15066 with no stop time, no uncertainty
+    # TS 15066 with no stop time and the default Z_r, the planner's 1 mm
+    assert out["Z_r_mm"] == 1.0 and abs(out["S_p_mm"] - (S_R_mm + 1.0)) < 0.1
     assert abs(out["S_2024_mm"] - S_mm) < 0.1
+    bare = _json(
+        "--reaction-time-ms", T_ms, "--detection-capability-mm", "20", "--robot-speed-mm-s", "250",
+        "--robot-uncertainty-mm", "0",
+    )  # fmt: skip
+    assert abs(bare["S_p_mm"] - S_R_mm) < 0.1  # no stop time, no uncertainty
 
 
 def test_default_robot_speed_is_the_reduced_speed_of_the_config() -> None:
