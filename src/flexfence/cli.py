@@ -788,7 +788,64 @@ def _status_line(status: dict[str, Any]) -> str:
     return " | ".join(parts)
 
 
-def _live_status(live: Any, seconds: float | None) -> None:
+RESET_KEY = "r"
+"""The key that asks for the operator reset of a contact latch in the live run."""
+MESSAGE_S = 4.0
+"""How long the answer to a reset stays on the live line, s."""
+
+
+class _Keys:
+    """Single key presses from a terminal's stdin, without Enter, while in the block.
+
+    Not a terminal (a pipe, a file, a test runner): no keys, and the terminal is left
+    alone. The terminal's own settings come back on leaving, Ctrl-C included (cbreak
+    keeps the interrupt key).
+    """
+
+    def __init__(self, stream: Any = None) -> None:
+        self.stream = sys.stdin if stream is None else stream
+        self._saved: Any = None
+
+    def __enter__(self) -> _Keys:
+        try:
+            import termios
+            import tty
+
+            if self.stream.isatty():
+                fd = self.stream.fileno()
+                self._saved = termios.tcgetattr(fd)
+                tty.setcbreak(fd)
+        except (ImportError, OSError, ValueError):  # no termios (Windows), no real stream
+            self._saved = None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._saved is not None:
+            import termios
+
+            termios.tcsetattr(self.stream.fileno(), termios.TCSADRAIN, self._saved)
+            self._saved = None
+
+    @property
+    def interactive(self) -> bool:
+        """Keys are read (stdin is a terminal)."""
+        return self._saved is not None
+
+    def wait(self, timeout_s: float) -> str:
+        """The keys pressed within ``timeout_s`` (sleeps that long without a terminal)."""
+        import time
+
+        if not self.interactive:
+            time.sleep(timeout_s)
+            return ""
+        import os
+        import select
+
+        ready, _, _ = select.select([self.stream], [], [], timeout_s)
+        return os.read(self.stream.fileno(), 64).decode(errors="ignore") if ready else ""
+
+
+def _live_status(live: Any, seconds: float | None, keys: _Keys | None = None) -> None:
     import time
 
     from rich.console import Console
@@ -797,10 +854,20 @@ def _live_status(live: Any, seconds: float | None) -> None:
 
     console = Console(stderr=True)
     end = None if seconds is None else time.monotonic() + seconds
-    with Live(Text(""), console=console, refresh_per_second=8, transient=False) as view:
+    message, message_until = "", 0.0
+    with (
+        _Keys() if keys is None else keys as reader,
+        Live(Text(""), console=console, refresh_per_second=8, transient=False) as view,
+    ):
+        hint = f" | {RESET_KEY}: operator reset" if reader.interactive else ""
         while end is None or time.monotonic() < end:
-            view.update(Text(_status_line(live.status()), overflow="ellipsis", no_wrap=True))
-            time.sleep(0.125)
+            line = _status_line(live.status())
+            if time.monotonic() < message_until:
+                line = f"{line} | {message}"
+            view.update(Text(line + hint, overflow="ellipsis", no_wrap=True))
+            if RESET_KEY in reader.wait(0.125).lower():
+                message, message_until = live.reset_contact(), time.monotonic() + MESSAGE_S
+                console.log(message)
     if not console.is_terminal:
         console.print()  # a terminal gets its line end from Live; a pipe or file does not
 

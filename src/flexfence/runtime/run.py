@@ -245,6 +245,18 @@ class LiveRun:
         self.client.close()
         self.cell.stop()
 
+    def reset_contact(self) -> str:
+        """The operator's reset after inspecting the cell (Thesis 4.4.3): what came of it.
+
+        Refused, with the planner's reason, while the contact is still seen or no
+        perception result confirms the cell is clear; nothing is latched: nothing to do.
+        """
+        if not self.planner.latched:
+            return "no contact latched: nothing to reset"
+        if self.fence.reset_contact():
+            return "contact latch reset by the operator"
+        return self.planner.latch_reason or "reset refused"
+
     def status(self) -> dict[str, Any]:
         s = self.fence.status()
         s["mode"] = self.mode
