@@ -1,9 +1,7 @@
-"""Small fakes for the planning tests: perception results, robot states, a calibration."""
+"""Small fakes for the planning tests: perception results, robot states, a calibration;
+and the check that two evasion plans are the same."""
 
 from __future__ import annotations
-
-import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -12,28 +10,14 @@ from flexfence.config import CellConfig
 from flexfence.frames import CameraModel
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.geometry.transforms import apply_transform, invert_transform
+from flexfence.planning.evasion import EvasionPlan
+from flexfence.planning.inputs import PerceptionSnapshot
 from flexfence.planning.routine import pose_tool_down
 from flexfence.robot.state import RobotState
 from flexfence.sim.camera import camera_model_from_config, look_at
 
-
-@dataclass(frozen=True)
-class FakeResult:
-    """Exactly the attributes of ``flexfence.planning.inputs.PerceptionView``."""
-
-    timestamp: float = 0.0
-    robot_method: str = "model"
-    contact: bool = False
-    collision: bool = False
-    distance_px: float | None = math.nan
-    separation_m: float = math.nan
-    closest_robot_point_m: NDArray[np.float64] | None = None
-    closest_object_point_m: NDArray[np.float64] | None = None
-    object_points_m: NDArray[np.float32] = field(
-        default_factory=lambda: np.zeros((0, 3), np.float32)
-    )
-    borderline: NDArray[np.int32] | None = None
-    model_mismatch: bool = False
+FakeResult = PerceptionSnapshot
+"""The planning tests' perception result: the planner's own plain stand-in."""
 
 
 def state_at_tcp(
@@ -111,3 +95,22 @@ def ring_points(
     angles = np.radians(np.arange(-180.0, 180.0, step_deg))
     r = np.broadcast_to(np.asarray(radius_m, dtype=np.float64), angles.shape)
     return np.stack([r * np.cos(angles), r * np.sin(angles), np.full_like(angles, height_m)], 1)
+
+
+def assert_same_plan(fast: EvasionPlan, reference: EvasionPlan) -> None:
+    """Every field, to the bit (the fast form reorders no arithmetic)."""
+    assert (fast.status, fast.reason, fast.relocated, fast.ptp_free) == (
+        reference.status,
+        reference.reason,
+        reference.relocated,
+        reference.ptp_free,
+    )
+    np.testing.assert_array_equal(fast.path_xy_m, reference.path_xy_m)
+    np.testing.assert_array_equal(fast.goal_xy_m, reference.goal_xy_m)
+    for name in ("angles_rad", "distance_m", "xy_m"):
+        np.testing.assert_array_equal(getattr(fast.safety, name), getattr(reference.safety, name))
+    assert (fast.safety.reference_rad, fast.safety.sign, fast.safety.margin_m) == (
+        reference.safety.reference_rad,
+        reference.safety.sign,
+        reference.safety.margin_m,
+    )

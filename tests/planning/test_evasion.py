@@ -13,14 +13,18 @@ from hypothesis import strategies as st
 from flexfence.planning.evasion import (
     BorderlineProjector,
     SafetyBorderline,
+    _blocking,
+    _blocking_xy,
     borderline_to_plane,
     gamma,
     gamma_as_printed,
     plan_evasion,
+    plan_evasion_reference,
     significant_mask,
     to_polar,
     wrap_angle,
 )
+from planning.fakes import assert_same_plan
 
 
 def circle(radius_m: float, angles_deg: np.ndarray) -> np.ndarray:
@@ -333,3 +337,107 @@ def test_direct_line_free_but_ptp_arc_not() -> None:
     clear = np.vstack([far, [[1.2, 0.0]]])
     plan = plan_evasion(c, g, clear, margin_m=0.0)
     assert plan.status == "direct" and plan.ptp_free
+
+
+# ------------------------------------------------------------------ fast form = reference
+
+
+@st.composite
+def any_scenes(draw: st.DrawFn) -> tuple[np.ndarray, tuple[float, float], tuple[float, float]]:
+    """Borderlines in any order, with repeated angles, gaps and points at the base."""
+    n = draw(st.integers(0, 80))
+    angles = np.radians(np.array(draw(st.lists(st.floats(-180.0, 180.0), min_size=n, max_size=n))))
+    radii = np.array(draw(st.lists(st.floats(0.0, 3.0), min_size=n, max_size=n)))
+    border = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1).reshape(-1, 2)
+    if n and draw(st.booleans()):  # the same angle twice (the stable sort keeps their order)
+        border = np.vstack([border, border[: n // 2] * 0.9])
+    if n > 3 and draw(st.booleans()):  # a dense ring, as the reachable space gives
+        ring = np.radians(np.arange(-180.0, 180.0, 2.0))
+        border = np.vstack([border, np.stack([2.0 * np.cos(ring), 2.0 * np.sin(ring)], 1)])
+
+    def point() -> tuple[float, float]:
+        a = math.radians(draw(st.floats(-180.0, 180.0)))
+        r = draw(st.floats(0.0, 3.0))
+        return (r * math.cos(a), r * math.sin(a))
+
+    return border, point(), point()
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    any_scenes(),
+    st.floats(0.0, 0.4),
+    st.sampled_from([0.0, 0.3]),
+    st.sampled_from([0.0, 0.01]),
+)
+def test_fast_plan_agrees_with_the_reference(
+    scene: tuple[np.ndarray, tuple[float, float], tuple[float, float]],
+    margin: float,
+    min_reach: float,
+    tolerance: float,
+) -> None:
+    border, c, g = scene
+    kwargs = {"margin_m": margin, "min_reach_m": min_reach, "tcp_tolerance_m": tolerance}
+    assert_same_plan(
+        plan_evasion(c, g, border, **kwargs), plan_evasion_reference(c, g, border, **kwargs)
+    )
+
+
+@settings(max_examples=200, deadline=None)
+@given(scenes())
+def test_fast_plan_agrees_with_the_reference_on_star_borderlines(
+    scene: tuple[np.ndarray, np.ndarray, np.ndarray, float],
+) -> None:
+    border, c, g, margin = scene
+    for min_reach in (0.0, 0.3):
+        fast = plan_evasion(c, g, border, margin_m=margin, min_reach_m=min_reach)
+        reference = plan_evasion_reference(c, g, border, margin_m=margin, min_reach_m=min_reach)
+        assert_same_plan(fast, reference)
+
+
+def test_fast_plan_agrees_with_the_reference_in_the_worked_examples() -> None:
+    border = circle(2.0, np.arange(-180.0, 180.0, 5.0))
+    blocked = np.vstack([border[np.abs(border[:, 1]) > 0.6], [[0.9, 0.3], [0.8, -0.1]]])
+    cases = [
+        ((1.0, 0.5), (1.0, -0.5), border),  # direct
+        ((1.0, 0.6), (1.0, -0.6), blocked),  # evade
+        ((-1.0, 0.1), (-1.0, -0.1), border),  # across +-180 deg
+        ((1.0, 0.0), (-1.0, 0.0), blocked),  # opposite across the base
+        ((3.0, 0.0), (1.0, 1.0), border),  # TCP beyond
+        ((1.0, 0.0), (2.5, 2.5), border),  # goal relocated
+        ((1.0, 0.0), (1.0, 1.0), np.empty((0, 2))),  # nothing known
+    ]
+    for c, g, b in cases:
+        for margin in (0.0, 0.2):
+            assert_same_plan(
+                plan_evasion(c, g, b, margin_m=margin, min_reach_m=0.3),
+                plan_evasion_reference(c, g, b, margin_m=margin, min_reach_m=0.3),
+            )
+
+
+def test_fast_plan_checks_its_inputs() -> None:
+    border = circle(2.0, np.arange(-180.0, 180.0, 5.0))
+    with pytest.raises(ValueError, match="current_xy_m"):
+        plan_evasion((1.0, 0.0, 0.5), (1.0, 1.0), border, margin_m=0.1)
+    with pytest.raises(ValueError, match="borderline_xy_m"):
+        plan_evasion((1.0, 0.0), (1.0, 1.0), border[:, :1], margin_m=0.1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0)),
+    st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0)),
+    st.lists(st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0)), max_size=30),
+)
+def test_blocking_test_on_floats_is_the_reference(
+    c: tuple[float, float], g: tuple[float, float], points: list[tuple[float, float]]
+) -> None:
+    b = np.array(points, dtype=np.float64).reshape(-1, 2)
+    b = np.vstack([b, [c, g, (0.0, 0.0)], np.array([c]) * 2.0])  # on the line, at the base
+    reference = _blocking(np.array(c), np.array(g), b)
+    np.testing.assert_array_equal(_blocking_xy(*c, *g, b[:, 0], b[:, 1]), reference)
+    # and each agrees with eq. 13 (corrected) where gamma is clear of 1
+    for point, blocks in zip(b, reference, strict=True):
+        value = gamma(c, g, point)
+        if math.isfinite(value) and abs(value - 1.0) > 1e-6:
+            assert blocks == (value > 1.0)

@@ -6,12 +6,15 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from flexfence.planning.speed import pixel_speed_fraction
 from flexfence.planning.ssm import (
     SsmParameters,
     max_robot_speed_m_s,
     protective_separation,
+    protective_separation_m,
     speed_towards_m_s,
     stopping_distance_m,
     stopping_envelope,
@@ -70,6 +73,22 @@ def test_protective_separation_reproduces_thesis_6_3() -> None:
     # Thesis eq. 16 plus the robot's 250 mm/s: 1600 mm/s * 333 ms + 48 mm + 83.25 mm = 664.05 mm.
     thesis = SsmParameters(0.333, 0.0, 0.0, 0.048, 0.0, 0.0)
     assert protective_separation(0.25, thesis, 1.6).total_m == pytest.approx(0.66405)
+
+
+@given(
+    st.floats(-1.0, 5.0),
+    st.floats(0.0, 2.5),
+    st.floats(0.0, 0.5),
+    st.floats(0.0, 0.5),
+    st.floats(0.0, 1.0),
+)
+def test_the_plain_sum_is_the_terms_total(
+    speed: float, human: float, t_r: float, t_s: float, d_s: float
+) -> None:
+    p = SsmParameters(t_r, t_s, d_s, 0.048, 0.04, 0.012)
+    assert (
+        protective_separation_m(speed, p, human) == protective_separation(speed, p, human).total_m
+    )
 
 
 def test_moving_away_counts_as_standing() -> None:

@@ -11,37 +11,16 @@ monitoring. ``planner_idle_ms`` is the same cycle with an empty cell.
 from __future__ import annotations
 
 import logging
-import math
-from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from flexfence.benchmarking import median_ms
+from flexfence.planning.inputs import PerceptionSnapshot
 
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class _Result:
-    """The attributes of ``flexfence.planning.inputs.PerceptionView``."""
-
-    timestamp: float = 0.0
-    robot_method: str = "model"
-    contact: bool = False
-    collision: bool = False
-    distance_px: float | None = math.nan
-    separation_m: float = math.nan
-    closest_robot_point_m: NDArray[np.float64] | None = None
-    closest_object_point_m: NDArray[np.float64] | None = None
-    object_points_m: NDArray[np.float32] = field(
-        default_factory=lambda: np.zeros((0, 3), np.float32)
-    )
-    borderline: NDArray[np.int32] | None = None
-    model_mismatch: bool = False
-
-
-def scene() -> tuple[object, _Result, _Result, object]:
+def scene() -> tuple[object, PerceptionSnapshot, PerceptionSnapshot, object]:
     """A planner, a busy and an empty result, and the robot state they go with."""
     from flexfence.config import CellConfig
     from flexfence.geometry.calibration_file import CalibrationRecord
@@ -90,14 +69,14 @@ def scene() -> tuple[object, _Result, _Result, object]:
     obstacles |= (rows - centre[0]) ** 2 + (cols - centre[1]) ** 2 <= 8**2
     tcp = np.array([1.2, -0.5, 0.8])
     person = np.array([1.0, 0.0, 1.0])
-    busy = _Result(
+    busy = PerceptionSnapshot(
         separation_m=1.5,
         closest_robot_point_m=tcp,
         closest_object_point_m=person,
         object_points_m=np.repeat(person[None, :], 300, axis=0).astype(np.float32),
         borderline=reachable.borderline(obstacles),
     )
-    empty = _Result(borderline=reachable.borderline(np.zeros(camera.shape, bool)))
+    empty = PerceptionSnapshot(borderline=reachable.borderline(np.zeros(camera.shape, bool)))
     state = RobotState(
         t_s=0.0,
         q_rad=np.zeros(6),

@@ -133,14 +133,16 @@ class BorderlineProjector:
         ratio[down] = flat[down, :2] / flat[down, 2:3]
         self._ratio = ratio
         self._all_down = bool(down.all())
-        self._limits = np.array(self.shape, dtype=np.int64)
+        # Fixed with the calibration: read once, not every cycle.
+        self._origin_xy = self.origin_m[:2].copy()
+        self._origin_z = float(self.origin_m[2])
 
     def at_height(self, borderline_rc: NDArray[np.integer], height_m: float) -> FloatArray:
         """As :func:`borderline_to_plane`: float64 (N, 2) ``(x, y)`` m at ``z = height_m``."""
         rc = np.asarray(borderline_rc)
         if rc.ndim != 2 or rc.shape[1] != 2:
             raise ValueError(f"borderline must have shape (M, 2), got {rc.shape}")
-        descent = height_m - self.origin_m[2]
+        descent = height_m - self._origin_z
         if descent >= 0:
             return np.empty((0, 2))
         try:  # one C call that also checks the bounds
@@ -149,11 +151,14 @@ class BorderlineProjector:
             raise ValueError(
                 f"borderline pixels outside the {self.shape[0]}x{self.shape[1]} image"
             ) from None
-        ratio = self._ratio[flat]
-        xy = self.origin_m[:2] + descent * ratio
+        # take() gathers rows several times faster than fancy indexing; the in-place
+        # multiply-add gives the same numbers as origin + descent * ratio.
+        xy = self._ratio.take(flat, axis=0)
         if not self._all_down:
             xy = xy[~np.isnan(xy[:, 0])]
-        return np.asarray(xy, dtype=np.float64)
+        xy *= descent
+        xy += self._origin_xy
+        return xy
 
 
 def to_polar(points_xy_m: NDArray[np.float64]) -> tuple[FloatArray, FloatArray]:
@@ -274,14 +279,41 @@ class SafetyBorderline:
         else:
             rel = np.asarray(rel_angles_rad, dtype=np.float64)
         order = np.argsort(rel, kind="stable")
-        self.angles_rad: FloatArray = rel[order]
+        self._shrink(p[order], rel[order], margin_m)  # fancy indexing copies: ours to scale
+
+    @classmethod
+    def _from_sorted(
+        cls,
+        points_xy_m: FloatArray,
+        rel_angles_rad: FloatArray,
+        margin_m: float,
+        reference_rad: float,
+        sign: float,
+    ) -> SafetyBorderline:
+        """The constructor's result for points already in angle order (no checks, no sort).
+
+        ``points_xy_m`` (N, 2) is taken over and scaled in place.
+        """
+        self = cls.__new__(cls)
+        self.reference_rad = reference_rad
+        self.sign = sign
+        self._shrink(points_xy_m, rel_angles_rad, margin_m)
+        return self
+
+    def _shrink(self, points: FloatArray, angles: FloatArray, margin_m: float) -> None:
+        """Keep the sorted points (N, 2), each moved towards the base by the margin
+        (Thesis 5.5.5); ``points`` is scaled in place."""
+        self.angles_rad: FloatArray = angles
         """Relative angles (N,), sorted, rad."""
-        points = p[order]
         dist = np.hypot(points[:, 0], points[:, 1])
-        scale = np.maximum(1.0 - margin_m / np.maximum(dist, 1e-12), 0.0)
-        self.distance_m: FloatArray = dist * scale
+        # scale = max(1 - margin / max(dist, 1e-12), 0), computed in one buffer.
+        scale = np.maximum(dist, 1e-12)
+        np.divide(margin_m, scale, out=scale)
+        np.subtract(1.0, scale, out=scale)
+        np.maximum(scale, 0.0, out=scale)
+        self.distance_m: FloatArray = np.multiply(dist, scale, out=dist)
         self.margin_m = float(margin_m)
-        self.xy_m: FloatArray = points * scale[:, None]
+        self.xy_m: FloatArray = np.multiply(points, scale[:, None], out=points)
 
     def __len__(self) -> int:
         return len(self.angles_rad)
@@ -297,7 +329,7 @@ class SafetyBorderline:
             return 0.0
         a = float(angle_rad)
         rel = _wrap(a - self.reference_rad) * self.sign
-        i = int(np.searchsorted(self.angles_rad, rel))
+        i = int(self.angles_rad.searchsorted(rel))
         if 0 < i < n:
             lo, hi = i - 1, i
             gap = float(self.angles_rad[hi] - self.angles_rad[lo])
@@ -358,6 +390,42 @@ def _segment_origin_distance(a: tuple[float, float], b: tuple[float, float]) -> 
     return math.hypot(a[0] + t * ex, a[1] + t * ey)
 
 
+def _pair(value: ArrayLike, name: str) -> tuple[float, float]:
+    """``(x, y)`` of a (2,) position as plain floats."""
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != (2,):
+        raise ValueError(f"{name} must have shape (2,), got {a.shape}")
+    x, y = a.tolist()
+    return x, y
+
+
+def _wrap_in_place(angle_rad: FloatArray) -> None:
+    """:func:`_wrap_array` on the array itself (the same numbers, no copy)."""
+    np.subtract(angle_rad, _TWO_PI, out=angle_rad, where=angle_rad >= math.pi)
+    np.add(angle_rad, _TWO_PI, out=angle_rad, where=angle_rad < -math.pi)
+
+
+def _blocking_xy(
+    cx: float, cy: float, gx: float, gy: float, bx: FloatArray, by: FloatArray
+) -> NDArray[np.bool_]:
+    """:func:`_blocking` on plain floats and coordinate columns (the same test).
+
+    ``num`` is one number, so only one of the two cases can hold: with ``num > 0``
+    a point with ``den < 0`` has ``limit < 0 < num`` and cannot block, and the other
+    way round; ``num`` zero (or NaN) blocks nowhere.
+    """
+    dx, dy = cx - gx, cy - gy
+    num = dy * cx - dx * cy
+    den = dy * bx
+    den -= dx * by
+    limit = den * (1.0 + 1e-9)
+    if num > 0:
+        return np.asarray((den > 0) & (limit < num))
+    if num < 0:
+        return np.asarray((den < 0) & (limit > num))
+    return np.zeros(len(den), dtype=bool)
+
+
 def plan_evasion(
     current_xy_m: ArrayLike,
     goal_xy_m: ArrayLike,
@@ -395,6 +463,115 @@ def plan_evasion(
     >>> plan = plan_evasion((1.0, 0.5), (1.0, -0.5), border, margin_m=0.2)
     >>> plan.status, plan.path_xy_m.tolist()
     ('direct', [[1.0, -0.5]])
+    """
+    cx, cy = _pair(current_xy_m, "current_xy_m")
+    gx, gy = _pair(goal_xy_m, "goal_xy_m")
+    a_c = math.atan2(cy, cx)
+    a_g = math.atan2(gy, gx)
+    delta = _wrap(a_g - a_c)
+    sign = 1.0 if delta >= 0 else -1.0
+    span = abs(delta)
+    # The significant part (Thesis 5.5.4), widened by the largest neighbour gap so the
+    # polygon between the TCP's and the goal's angle is the same as the full one's.
+    border = np.asarray(borderline_xy_m, dtype=np.float64)
+    if border.ndim != 2 or border.shape[1] != 2:
+        raise ValueError(f"borderline_xy_m must have shape (N, 2), got {border.shape}")
+    rel_all = np.arctan2(border[:, 1], border[:, 0])
+    rel_all -= a_c
+    _wrap_in_place(rel_all)
+    if sign < 0:
+        np.negative(rel_all, out=rel_all)
+    keep = ((rel_all > -MAX_ANGLE_GAP_RAD) & (rel_all < span + MAX_ANGLE_GAP_RAD)).nonzero()[0]
+    rel_kept = rel_all[keep]
+    order = rel_kept.argsort(kind="stable")
+    safety = SafetyBorderline._from_sorted(
+        border.take(keep[order], axis=0), rel_kept[order], margin_m, a_c, sign
+    )
+    l_c = math.hypot(cx, cy)
+    l_g = math.hypot(gx, gy)
+    if l_c > safety.distance_at(a_c) + tcp_tolerance_m + 1e-6:
+        return _blocked(
+            f"TCP beyond the safety borderline ({l_c:.3f} m from the base, borderline "
+            f"{safety.distance_at(a_c):.3f} m)",
+            np.array([gx, gy]),
+            safety,
+        )
+    relocated = False
+    d_g = safety.distance_at(a_g)
+    if l_g > d_g:
+        if d_g <= max(min_reach_m, 1e-6):
+            return _blocked(
+                f"goal blocked: safety borderline {d_g:.3f} m from the base at the goal angle, "
+                f"below the {min_reach_m:.3f} m reach",
+                np.array([gx, gy]),
+                safety,
+            )
+        ratio = d_g / l_g
+        gx, gy = gx * ratio, gy * ratio
+        relocated = True
+    g = np.array([gx, gy])
+    # The angles are sorted, so the points strictly between the TCP's and the goal's
+    # angle are one run of indices: slices instead of masks.
+    rel = safety.angles_rad  # relative to the TCP's angle, positive towards the goal
+    lo = int(rel.searchsorted(_EPS, side="right"))
+    hi = max(lo, int(rel.searchsorted(span - _EPS, side="left")))
+    candidates = safety.xy_m[lo:hi]
+    is_blocking = _blocking_xy(cx, cy, gx, gy, candidates[:, 0], candidates[:, 1])
+    blocking = candidates[is_blocking]
+    if len(blocking) == 0:
+        # A PTP move sweeps axis 1 and the reach together: at relative angle t its
+        # distance from the base is about l_c + (l_goal - l_c) t / delta, outside the chord.
+        l_goal = math.hypot(gx, gy)
+        if span > _EPS and hi > lo:
+            r_ptp = l_c + (l_goal - l_c) * (rel[lo:hi] / span)
+            ptp_free = bool((r_ptp <= safety.distance_m[lo:hi] + 1e-9).all())
+        else:
+            ptp_free = True
+        return EvasionPlan(
+            "direct", g[None, :].copy(), g, relocated, "straight line free", safety, ptp_free
+        )
+    if span > math.pi - 1e-6:
+        return _blocked("goal opposite the TCP across the base: no evasion path", g, safety)
+    # The blocking points are already in angle order (a run of the sorted polygon).
+    # The chain keeps only right turns (seen with the sweep counter-clockwise), i.e.
+    # every turn goes one way (Thesis fig. 71). Plain floats: a short loop every cycle.
+    stack: list[tuple[float, float]] = [(cx, cy)]
+    for px, py in [*map(tuple, blocking.tolist()), (gx, gy)]:
+        while len(stack) >= 2:
+            (ax, ay), (bx, by) = stack[-2], stack[-1]
+            cross = (bx - ax) * (py - by) - (by - ay) * (px - bx)
+            if sign * cross >= -1e-12:  # b is on or beyond the line a-p: not needed
+                stack.pop()
+            else:
+                break
+        stack.append((px, py))
+    for a, b in itertools.pairwise(stack):
+        if _segment_origin_distance(a, b) < min_reach_m:
+            return _blocked(
+                f"no free path: the evasion path would pass within {min_reach_m:.3f} m of axis 1",
+                g,
+                safety,
+            )
+    path = np.array(stack[1:], dtype=np.float64)
+    return EvasionPlan(
+        "evade", path, g, relocated, f"evading over {len(path) - 1} point(s)", safety
+    )
+
+
+def plan_evasion_reference(
+    current_xy_m: ArrayLike,
+    goal_xy_m: ArrayLike,
+    borderline_xy_m: NDArray[np.float64],
+    *,
+    margin_m: float,
+    min_reach_m: float = 0.0,
+    tcp_tolerance_m: float = 0.0,
+) -> EvasionPlan:
+    """The reference form of :func:`plan_evasion`: the same plan, step by step in numpy.
+
+    Kept as the readable statement of the algorithm (Thesis 5.5.4, 5.5.5, eq. 13 via
+    :func:`_blocking`, fig. 70-72); :func:`plan_evasion` is its faster form and
+    tests/planning/test_evasion.py checks that both give the same plan.
     """
     c = np.asarray(current_xy_m, dtype=np.float64)
     g = np.asarray(goal_xy_m, dtype=np.float64)

@@ -1,12 +1,16 @@
 """What the planner reads from a perception result: exactly these attributes.
 
 :class:`PerceptionView` is a structural type: the pipeline's ``PerceptionResult``
-satisfies it once it carries the fields agreed in ``shared/HELPERS.md``, and the
-tests use small fakes of their own. Nothing else of a result is read.
+satisfies it once it carries the fields agreed in ``shared/HELPERS.md``.
+:class:`PerceptionSnapshot` is the smallest thing that satisfies it (the planner
+benchmark's and the planning tests' stand-in for a result). Nothing else of a
+result is read.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -56,6 +60,29 @@ class PerceptionView(Protocol):
     def borderline(self) -> NDArray[np.int32] | None: ...
     @property
     def model_mismatch(self) -> bool: ...
+
+
+@dataclass(frozen=True)
+class PerceptionSnapshot:
+    """Exactly the attributes of :class:`PerceptionView`, as plain fields.
+
+    The defaults are an empty cell at t = 0 with the model method: no contact, no
+    object (NaN distances), no points, no borderline.
+    """
+
+    timestamp: float = 0.0
+    robot_method: str = "model"
+    contact: bool = False
+    collision: bool = False
+    distance_px: float | None = math.nan
+    separation_m: float = math.nan
+    closest_robot_point_m: NDArray[np.float64] | None = None
+    closest_object_point_m: NDArray[np.float64] | None = None
+    object_points_m: NDArray[np.float32] = field(
+        default_factory=lambda: np.zeros((0, 3), np.float32)
+    )
+    borderline: NDArray[np.int32] | None = None
+    model_mismatch: bool = False
 
 
 def seen_contact(result: PerceptionView) -> bool:

@@ -44,7 +44,7 @@ from flexfence.planning.ssm import (
     SsmParameters,
     StoppingEnvelope,
     max_robot_speed_m_s,
-    protective_separation,
+    protective_separation_m,
     stopping_distance_m,
     stopping_envelope,
 )
@@ -78,17 +78,23 @@ def _camera_model(config: CameraConfig) -> CameraModel:
     return CameraModel.from_fov(config.width_px, config.height_px, *config.fov_deg, config.id)
 
 
-def _pose_reachable(arm: kinematics.ArmModel, T: FloatArray) -> bool:
+def _pose_reachable(
+    arm: kinematics.ArmModel, T: FloatArray, tool_offset_m: FloatArray | None = None
+) -> bool:
     """Cheap reach test (the analytic inverse's own condition, right arm): wrist centre
-    within the arm's annulus and axis 1 within its limits. Exact enough for a sub-goal."""
+    within the arm's annulus and axis 1 within its limits. Exact enough for a sub-goal.
+
+    ``tool_offset_m``: ``arm.tool_offset_m`` as a float64 (3,) array, when the caller keeps one.
+    """
     R = T[:3, :3]
-    p = T[:3, 3] - R @ np.asarray(arm.tool_offset_m) - arm.dh_d_m[5] * R[:, 2]
+    offset = np.asarray(arm.tool_offset_m) if tool_offset_m is None else tool_offset_m
+    px, py, pz = (T[:3, 3] - R @ offset - arm.dh_d_m[5] * R[:, 2]).tolist()
     a1, a2, a3 = arm.dh_a_m[:3]
     link = math.hypot(a3, arm.dh_d_m[3])
-    s = math.hypot(float(p[0]), float(p[1])) - a1
-    h = float(p[2]) - arm.dh_d_m[0]
+    s = math.hypot(px, py) - a1
+    h = pz - arm.dh_d_m[0]
     reach = math.hypot(s, h)
-    q1 = math.atan2(float(p[1]), float(p[0]))
+    q1 = math.atan2(py, px)
     return (
         abs(a2 - link) <= reach <= a2 + link and arm.joint_min_rad[0] <= q1 <= arm.joint_max_rad[0]
     )
@@ -139,11 +145,13 @@ class Planner:
         self.arm = arm or kinematics.default_arm()
         self.routine = routine or WorkRoutine.from_positions_mm(pc.goals_mm, pc.goal_tolerance_mm)
         self._unreachable = frozenset(self.routine.unreachable(self.arm))
+        self._tool_offset_m = np.asarray(self.arm.tool_offset_m, dtype=np.float64)
         self.camera = camera or _camera_model(config.cameras[0])
         self.calibration = calibration
         self._calibration_problem: str | None = "calibration missing"
         residual_m = 0.0
         self._projector: BorderlineProjector | None = None
+        self._camera_height_m = math.nan  # the projector's origin z, read once
         if calibration is not None:
             try:
                 if (calibration.height_px, calibration.width_px) != self.camera.shape:
@@ -157,6 +165,7 @@ class Planner:
                 if not np.all(np.isfinite(T)) or not math.isfinite(residual_m):
                     raise ValueError("transform or residual not finite")
                 self._projector = BorderlineProjector(self.camera.unit_rays @ T[:3, :3].T, T[:3, 3])
+                self._camera_height_m = float(self._projector.origin_m[2])
                 self._calibration_problem = None
             except Exception as exc:  # any fault of the file is a stop with its reason
                 self._calibration_problem = f"calibration unusable: {exc}"
@@ -322,7 +331,7 @@ class Planner:
         skew = abs(state.t_s - result.timestamp)
         if not skew * 1000.0 <= cfg.planning.max_state_skew_ms:
             return f"robot state {skew * 1000:.0f} ms from the frame's capture time"
-        if not np.all(np.isfinite(state.T_base_tcp)):
+        if not np.isfinite(state.T_base_tcp).all():
             return "robot state has no finite TCP pose"
         if self.mode in _NEEDS_CALIBRATION and self._calibration_problem is not None:
             return self._calibration_problem
@@ -404,7 +413,7 @@ class Planner:
         assert projector is not None
         tcp = state.T_base_tcp[:3, 3]
         height = float(tcp[2])
-        if projector.origin_m[2] <= height:
+        if self._camera_height_m <= height:
             return None, "PTP", _Demand(now_s, 0.0, "camera not above the TCP: no borderline")
         border = projector.at_height(result.borderline, height)
         margin = self.safety_margin_m(state)
@@ -426,7 +435,7 @@ class Planner:
                 target = goal.copy()
                 target[:2, 3] = plan.goal_xy_m
             reason = "goal relocated onto the safety borderline" if plan.relocated else plan.reason
-            if not _pose_reachable(self.arm, target):
+            if not _pose_reachable(self.arm, target, self._tool_offset_m):
                 return None, "PTP", _Demand(now_s, 0.0, "relocated goal unreachable", numbers)
             if not plan.ptp_free:  # the PTP arc would cut the borderline: go straight
                 return target, "LINEAR", _Demand(now_s, 1.0, reason + ", LINEAR", numbers)
@@ -435,13 +444,13 @@ class Planner:
         tolerance = pc.subgoal_tolerance_mm / 1000.0
         path = plan.path_xy_m
         offsets = path - tcp[:2]
-        far = np.flatnonzero(np.hypot(offsets[:, 0], offsets[:, 1]) > tolerance)
+        far = (np.hypot(offsets[:, 0], offsets[:, 1]) > tolerance).nonzero()[0]
         k = int(far[0]) if len(far) else len(path) - 1
         target = goal.copy()
         target[:2, 3] = path[k]
         if k < len(path) - 1:
             target[2, 3] = height  # sub-goals stay at the height the path was planned at
-        if not _pose_reachable(self.arm, target):
+        if not _pose_reachable(self.arm, target, self._tool_offset_m):
             return None, "PTP", _Demand(now_s, 0.0, "evasion sub-goal unreachable", numbers)
         numbers["subgoals"] = float(len(path) - k - 1)
         return target, "LINEAR", _Demand(now_s, 1.0, plan.reason, numbers)
@@ -483,7 +492,7 @@ class Planner:
             cos = 1.0
         v_h = p.human_speed_at(separation)
         v_allowed = max_robot_speed_m_s(separation, p, v_h)
-        s_p_now = protective_separation(v_now, p, v_h).total_m
+        s_p_now = protective_separation_m(v_now, p, v_h)
         numbers = {
             "separation_m": separation,
             "s_p_m": s_p_now,

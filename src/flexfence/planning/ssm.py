@@ -135,6 +135,26 @@ def protective_separation(
     )
 
 
+def protective_separation_m(
+    speed_towards_m_s: float, params: SsmParameters, human_speed_m_s: float
+) -> float:
+    """S_p (m): ``protective_separation(...).total_m``, the same sum without the terms object.
+
+    >>> p = SsmParameters(0.1, 0.2, 0.5, 0.048, 0.04, 0.002)
+    >>> protective_separation_m(0.25, p, 1.6) == protective_separation(0.25, p, 1.6).total_m
+    True
+    """
+    v_r = max(0.0, speed_towards_m_s)
+    return (
+        human_speed_m_s * (params.reaction_time_s + params.stop_time_s)
+        + v_r * params.reaction_time_s
+        + stopping_distance_m(v_r, params)
+        + params.intrusion_m
+        + params.z_d_m
+        + params.z_r_m
+    )
+
+
 def max_robot_speed_m_s(
     separation_m: float, params: SsmParameters, human_speed_m_s: float
 ) -> float:
@@ -150,7 +170,7 @@ def max_robot_speed_m_s(
     >>> round(max_robot_speed_m_s(0.3 + 0.2, p, 1.0), 6)   # K = 0.3, (0.5-0.3)/(0.1+0.1)
     1.0
     """
-    base = protective_separation(0.0, params, human_speed_m_s).total_m
+    base = protective_separation_m(0.0, params, human_speed_m_s)
     room = separation_m - base
     if room < 0:
         return -1.0
