@@ -160,6 +160,10 @@ class ControlLoop:
         # stopped after the holder releases until the planner's goal happened to change).
         self._held: _SendKey | None = None
         self._last_write_s = -float("inf")
+        # Set while a frame is being turned into a command (hold_polls): a read falling
+        # due then waits for release_polls, at most one period past the hold's start.
+        self._hold_since: float | None = None
+        self.polls_held = 0
         self.stops_sent = 0
         self.goals_sent = 0
         self.last_error = ""
@@ -203,6 +207,32 @@ class ControlLoop:
             self._sent = None
             self._cond.notify_all()
 
+    def hold_polls(self) -> None:
+        """A frame is being turned into a command: a state read falling due now waits until
+        :meth:`release_polls`, at most one period past this call (a stage that hangs cannot
+        starve the link). The read then neither competes with perception and planner for a
+        core (and, with the simulated controller in the process, for the interpreter) nor
+        holds the connection when the command goes out; it is taken as soon as the command
+        was sent. Polls are still spaced by the period, never closer."""
+        with self._cond:
+            self._hold_since = self.clock.now()
+
+    def release_polls(self) -> None:
+        """The command of the frame was handed over (or none will come): a read held back by
+        :meth:`hold_polls` is taken now."""
+        with self._cond:
+            if self._hold_since is None:
+                return
+            self._hold_since = None
+            self._cond.notify_all()
+
+    def _poll_due(self, next_poll: float) -> float:
+        """When the next read is due: ``next_poll``, or later while a hold is in force."""
+        hold = self._hold_since
+        if hold is None:
+            return next_poll
+        return max(next_poll, hold + self.period_s)
+
     def wake(self) -> None:
         """Wake :meth:`run` at once (after setting its stop event)."""
         with self._cond:
@@ -229,23 +259,33 @@ class ControlLoop:
     def run(self, stop_event: threading.Event) -> None:
         """Loop until ``stop_event`` is set (the robot-control thread's body)."""
         next_poll = self.clock.now()
+        held = False  # the read now due was held back while a frame became a command
         while not stop_event.is_set():
             with self._cond:
-                timeout = next_poll - self.clock.now()
+                due = self._poll_due(next_poll)
+                timeout = due - self.clock.now()
                 if not self._dirty and timeout > 0:
+                    held = held or due > next_poll
                     self._cond.wait(timeout)
                 dirty = self._dirty
+                due = self._poll_due(next_poll)
             if stop_event.is_set():
                 break
             now = self.clock.now()
-            if now >= next_poll:
+            held = held or due > next_poll
+            if now >= due:
                 self.poll()
                 if self.on_cycle is not None:
                     self.on_cycle(self.clock.now())
                 next_poll += self.period_s
-                if next_poll < now:
+                if next_poll < now or held:
+                    # Late (load) or held back: the next read a full period after this one.
+                    self.polls_held += held
                     next_poll = now + self.period_s
+                held = False
                 dirty = True  # re-check after every read: a deferred goal, a recovered link
+            elif now < next_poll:
+                held = False  # woken early (a command, a release before the read was due)
             if dirty:
                 self.forward()
 
@@ -284,8 +324,11 @@ class ControlLoop:
 
     def send(self, command: CommandLike) -> None:
         """Submit ``command`` and forward it on the caller's thread, at once (the planner's
-        thread hands its command to the controller without waking the loop's thread)."""
-        self.submit(command)
+        thread hands its command to the controller without waking the loop's thread, which
+        would only compete with the send; a goal the 20 ms spacing defers goes out from the
+        loop after its next read, which re-checks every time)."""
+        with self._cond:
+            self._command = command
         self.forward()
 
     def forward(self) -> None:

@@ -339,27 +339,46 @@ class Runtime:
                 continue
             if stop.is_set():
                 break
-            now = fence.clock.now()
-            fence.supervisor.clear("camera", now)
-            packet = fence.camera.accept(frame, now)
-            if self.threads == "pipeline" and self._inline_on["perception"]:
-                result = fence.perceive(packet)
-                if result is not None and self._inline_on["planner"]:
-                    fence.plan(result)
+            # From here until the frame's command is handed over the link's state read
+            # waits (ControlLoop.hold_polls): it would compete for the core and the
+            # connection with the frame's reaction.
+            loop = fence.link.loop
+            reacting = self._reacting()
+            if reacting:
+                loop.hold_polls()
+            try:
+                now = fence.clock.now()
+                fence.supervisor.clear("camera", now)
+                packet = fence.camera.accept(frame, now)
+                if self.threads == "pipeline" and self._inline_on["perception"]:
+                    result = fence.perceive(packet)
+                    if result is not None and self._inline_on["planner"]:
+                        fence.plan(result)
+            finally:
+                if self.threads == "pipeline" and reacting:
+                    loop.release_polls()
+
+    def _reacting(self) -> bool:
+        """Perception and planner both run: a frame will become a command."""
+        return self.stage_running("perception") and self.stage_running("planner")
 
     def _perception_body(self, stop: threading.Event) -> None:
         while not stop.is_set():
             packet = self._frames.take()
             if packet is None:
                 break
-            self.fence.perceive(packet)
+            if self.fence.perceive(packet) is None:
+                self.fence.link.loop.release_polls()  # no command comes of this frame
 
     def _planner_body(self, stop: threading.Event) -> None:
         while not stop.is_set():
             packet = self._results.take()
             if packet is None:
                 break
-            self.fence.plan(packet)
+            try:
+                self.fence.plan(packet)
+            finally:
+                self.fence.link.loop.release_polls()
 
     def _queue_record(self, entry: Entry[Any]) -> None:
         with self._record_cond:
