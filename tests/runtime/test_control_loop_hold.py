@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import numpy as np
+import pytest
 from numpy.typing import ArrayLike
 
 from flexfence.clock import WallClock
@@ -17,6 +18,7 @@ from flexfence.robot import protocol as p
 from flexfence.robot.client import ControllerState
 from flexfence.robot.state import MoveMode
 from flexfence.runtime.control_loop import ControlLoop, MotionCommand
+from flexfence.runtime.priority import current_policy, request_realtime
 
 
 class FakeLink:
@@ -165,3 +167,25 @@ def test_send_goes_out_on_the_callers_thread() -> None:
         loop.send(MotionCommand(goal, 0.5, "PTP"))
         assert link.moves and link.moves[0][1] == threading.current_thread().name
         assert loop.goals_sent == 1
+
+
+def test_request_realtime_is_granted_or_says_no() -> None:
+    """Granted (privileged): the thread runs under SCHED_FIFO; refused: None, unchanged."""
+    with pytest.raises(ValueError):
+        request_realtime(0)
+    out: dict[str, object] = {}
+
+    def body() -> None:
+        before = current_policy()
+        out["granted"] = request_realtime(5)
+        out["policy"] = current_policy()
+        out["before"] = before
+
+    thread = threading.Thread(target=body)
+    thread.start()
+    thread.join(5.0)
+    if out["granted"] is None:
+        assert out["policy"] == out["before"]
+    else:
+        assert out["granted"] == 5 and out["policy"] == "SCHED_FIFO 5"
+    assert not current_policy().startswith("SCHED_FIFO")  # only that thread changed

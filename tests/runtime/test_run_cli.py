@@ -51,6 +51,8 @@ def test_headless_json_run_prints_the_summary_and_exits_0(tmp_path: Path, data_d
         assert set(summary[key]) == {"count", "median", "p99", "max"}
     assert summary["reaction_ms"]["count"] >= 1
     assert isinstance(summary["protective_stops"], int)
+    # The reaction threads' real-time priority: the default where permitted, else None.
+    assert summary["realtime_priority"] in (None, 10)
     assert summary["contacts"] == 0
     assert "background loaded from" in out.stderr and "calibration loaded from" in out.stderr
 

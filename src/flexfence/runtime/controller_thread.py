@@ -17,6 +17,7 @@ from flexfence.config import RobotConfig
 from flexfence.errors import DeviceError
 from flexfence.robot.controller_sim import SimController
 from flexfence.robot.motion import MotionCore
+from flexfence.runtime.priority import request_realtime
 
 T = TypeVar("T")
 
@@ -42,8 +43,12 @@ class ControllerThread:
         core: MotionCore | None = None,
         clock: Clock | None = None,
         start_timeout_s: float = 5.0,
+        realtime_priority: int | None = None,
     ) -> None:
         self.host = host
+        self.realtime_priority = realtime_priority
+        #: What the system granted the server's thread (None: ordinary scheduling).
+        self.realtime_granted: int | None = None
         self._requested_port = port
         self._robot = robot
         self._core = core
@@ -82,6 +87,10 @@ class ControllerThread:
         return self
 
     def _run(self) -> None:
+        if self.realtime_priority is not None:
+            # The controller a real cell has is a real-time device of its own; the simulated
+            # one shares the machine, so its replies get the same scheduling as the runtime.
+            self.realtime_granted = request_realtime(self.realtime_priority)
         loop = asyncio.new_event_loop()
         self._loop = loop
         try:

@@ -179,7 +179,15 @@ class LiveRun:
                 return None if state is None else state.q_rad
 
             external = external_q
-        self.cell = SimCell(scenario, config, seed=seed, clock=self.clock, external_robot=external)
+        runtime_settings = settings if settings is not None else RuntimeSettings()
+        self.cell = SimCell(
+            scenario,
+            config,
+            seed=seed,
+            clock=self.clock,
+            external_robot=external,
+            realtime_priority=runtime_settings.realtime_priority,
+        )
         self.cell.start()
         host, port = robot if robot is not None else ("127.0.0.1", self.cell.port)
         self.client = RobotClient(host, port, control=True, clock=self.clock, reconnect=True)
@@ -287,4 +295,5 @@ class LiveRun:
             "command_ms": timing["command_ms"],
             "reaction_ms": timing["reaction_ms"],
             "system_reaction_ms": timing["system_reaction_ms"],
+            "realtime_priority": self.runtime.realtime_priority,
         }

@@ -41,6 +41,14 @@ class RuntimeSettings(BaseModel):
         le=1.0,
         description="A frame with more invalid (NaN) pixels than this is unusable: stop.",
     )
+    realtime_priority: int | None = Field(
+        10,
+        ge=1,
+        le=99,
+        description="Real-time runs: the SCHED_FIFO priority of the reaction path's threads "
+        "(camera, perception, planner, link) and of the simulated controller's, where the "
+        "system permits it; None keeps ordinary scheduling (docs/runtime.md, Scheduling).",
+    )
     processing_latency_s: float = Field(
         0.0,
         ge=0.0,

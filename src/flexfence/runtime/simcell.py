@@ -166,6 +166,8 @@ class SimCell:
     external_robot: a function giving the robot joints (6,) rad to show when an
         external controller drives the robot; None starts the simulated controller.
     loop: repeat the scenario endlessly.
+    realtime_priority: SCHED_FIFO priority of the simulated controller's thread, where
+        permitted (:mod:`flexfence.runtime.priority`); None: ordinary scheduling.
     """
 
     def __init__(
@@ -177,6 +179,7 @@ class SimCell:
         clock: Clock,
         external_robot: Callable[[], NDArray[np.float64] | None] | None = None,
         loop: bool = True,
+        realtime_priority: int | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config
@@ -203,6 +206,7 @@ class SimCell:
                 core=core,
                 robot=config.robot,
                 clock=clock,
+                realtime_priority=realtime_priority,
             )
             self.world.joint_source = lambda _t: core.sync(camera.capture_s).q_rad
         else:

@@ -36,6 +36,7 @@ from flexfence.planning.command import Command
 from flexfence.robot.state import RobotState
 from flexfence.runtime.exchange import Entry
 from flexfence.runtime.fence import Fence
+from flexfence.runtime.priority import request_realtime
 from flexfence.runtime.stages import FramePacket, ResultPacket
 from flexfence.runtime.watchdog import FaultEvent
 from flexfence.sensors.base import FrameSource
@@ -52,6 +53,10 @@ SHUTDOWN = "shutdown"
 
 STAGES = ("link", "camera", "perception", "planner", "recorder")
 """Stage names in start order (stopping goes the other way, the link last)."""
+
+REACTION_THREADS = ("link", "camera", "perception", "planner")
+"""Stage threads on the reaction path: run under real-time scheduling where permitted
+(``RuntimeSettings.realtime_priority``); the recorder is not."""
 
 
 class Mailbox(Generic[T]):
@@ -121,6 +126,9 @@ class _Worker:
         self.stop_event = threading.Event()
         self.thread: threading.Thread | None = None
         self.error: BaseException | None = None
+        self.realtime_priority: int | None = None  # asked for by the runtime
+        self.realtime_granted: int | None = None  # what the system granted this thread
+        self.ran = False  # started at least once
 
     @property
     def running(self) -> bool:
@@ -131,11 +139,14 @@ class _Worker:
             return
         self.stop_event = threading.Event()
         self.error = None
+        self.ran = True
         self.thread = threading.Thread(target=self._run, name=f"flexfence-{self.name}", daemon=True)
         self.thread.start()
 
     def _run(self) -> None:
         try:
+            if self.realtime_priority is not None:
+                self.realtime_granted = request_realtime(self.realtime_priority)
             self.body(self.stop_event)
         except BaseException as exc:  # a dead stage is a protective stop
             self.error = exc
@@ -201,6 +212,8 @@ class Runtime:
             "planner": _Worker("planner", self._planner_body, self._died),
             "recorder": _Worker("recorder", self._recorder_body, self._died),
         }
+        for name in REACTION_THREADS:
+            self._workers[name].realtime_priority = fence.settings.realtime_priority
         self.started = False
         self._shutting_down = False
         self._switch_interval_s = sys.getswitchinterval()
@@ -273,6 +286,16 @@ class Runtime:
             with self._record_cond:
                 self._record_cond.notify_all()
         worker.join(timeout_s)
+
+    @property
+    def realtime_priority(self) -> int | None:
+        """The real-time priority every started reaction thread got, or None (not asked
+        for, or refused by the system for at least one of them)."""
+        started = [w for n, w in self._workers.items() if n in REACTION_THREADS and w.ran]
+        granted = {w.realtime_granted for w in started}
+        if not started or len(granted) != 1:
+            return None
+        return granted.pop()
 
     def stage_running(self, name: str) -> bool:
         if self._inline(name):
