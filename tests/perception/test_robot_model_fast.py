@@ -86,3 +86,61 @@ def test_near_point_distances_decide_as_the_full_matrix(seed: int) -> None:
     assert int(np.argmin(near)) == int(np.argmin(full))
     assert np.array_equal(near.min(axis=1) <= within, full.min(axis=1) <= within)
     assert not computed.all()  # the fast path skipped some points
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_one_pass_render_equals_the_per_capsule_reference(seed: int) -> None:
+    rng = np.random.default_rng(200 + seed)
+    camera = CameraModel.from_fov(64, 48, 60.0, 45.0)
+    caps = _random_capsules(rng, 6)
+    static = rm.render_depth_per_capsule(
+        camera, rm.CameraCapsules(caps.a_m[:1], caps.b_m[:1], caps.radius_m[:1])
+    )
+    rest = rm.CameraCapsules(caps.a_m[1:], caps.b_m[1:], caps.radius_m[1:])
+    for base in (None, static):
+        fast = rm.render_depth(camera, rest, base)
+        reference = rm.render_depth_per_capsule(camera, rest, base)
+        assert np.array_equal(fast.depth_m, reference.depth_m)
+        assert fast.window == reference.window
+    assert np.isfinite(rm.render_depth(camera, caps).depth_m).any()
+
+
+def test_large_windows_take_the_per_capsule_path_with_the_same_image(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rng = np.random.default_rng(7)
+    camera = CameraModel.from_fov(64, 48, 60.0, 45.0)
+    caps = _random_capsules(rng, 5)
+    one_pass = rm.render_depth(camera, caps)
+    monkeypatch.setattr(rm, "_FUSED_RAYS", 0)
+    assert np.array_equal(rm.render_depth(camera, caps).depth_m, one_pass.depth_m)
+
+
+def test_clip01_is_np_clip_bit_for_bit() -> None:
+    x = np.concatenate(
+        [np.random.default_rng(0).normal(size=2000) * 2, [-0.0, 0.0, 1.0, np.nan, np.inf, -np.inf]]
+    )
+    got, want = rm._clip01(x), np.clip(x, 0.0, 1.0)
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.array_equal(np.signbit(got), np.signbit(want))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_nearest_capsule_is_the_first_of_the_per_capsule_loop(seed: int) -> None:
+    rng = np.random.default_rng(300 + seed)
+    caps = _random_capsules(rng, 6)
+    caps = rm.CameraCapsules(
+        np.vstack([caps.a_m, caps.a_m[2:3]]),  # an exact twin: the first must win
+        np.vstack([caps.b_m, caps.b_m[2:3]]),
+        np.concatenate([caps.radius_m, caps.radius_m[2:3]]),
+    )
+    for point in rng.normal(size=(20, 3)) * 0.5 + np.array([0.0, 0.0, 2.5]):
+        values = [
+            rm.point_segment_distance(point[None, :], caps.a_m[k], caps.b_m[k])[0][0]
+            - caps.radius_m[k]
+            for k in range(caps.count)
+        ]
+        k, on_axis = rm._nearest_capsule(point, caps)
+        assert k == int(np.argmin(values))
+        _, want = rm.point_segment_distance(point[None, :], caps.a_m[k], caps.b_m[k])
+        assert np.array_equal(on_axis, want)

@@ -43,6 +43,13 @@ Window = tuple[int, int, int, int]
 
 #: Nearest distance (m) the model renders: rays start at the camera centre.
 _T_MIN_M = 1e-6
+#: Up to this many window rays :func:`render_depth` computes all capsules in one pass.
+_FUSED_RAYS = 12_000
+
+
+def _clip01(x: F64) -> F64:
+    """``np.clip(x, 0.0, 1.0)``, bit for bit (NaN and signed zeros too), without its overhead."""
+    return np.minimum(1.0, np.maximum(0.0, x))
 
 
 @dataclass(frozen=True)
@@ -222,7 +229,10 @@ def render_depth(
     Each capsule is intersected only with the rays of its image window
     (:func:`capsule_window`); the result is the nearest hit over capsules.
     ``static``: an image rendered once of capsules that never move (the base),
-    merged in.
+    merged in. Every capsule's window is computed in one pass (the rays of all
+    windows side by side, each with its capsule's constants): per ray the same
+    operations as :func:`ray_capsule_distance`, so the image equals
+    :func:`render_depth_per_capsule`'s bit for bit.
 
     >>> cam = CameraModel.from_fov(32, 24, 40, 30)
     >>> caps = capsules_in_camera([Capsule(np.array([0, 0, 2.0]), np.array([0, 0, 2.0]), 0.3)],
@@ -230,6 +240,113 @@ def render_depth(
     >>> image = render_depth(cam, caps)
     >>> round(float(image.depth_m[12, 16]), 2), bool(np.isinf(image.depth_m[0, 0]))
     (1.7, True)
+    """
+    rays, pixel = _ray_stack(camera)
+    lo_r, lo_c, hi_r, hi_c = camera.shape[0], camera.shape[1], 0, 0
+    if static is None:
+        depth = np.full(camera.shape, np.inf, np.float32)
+    else:
+        depth = static.depth_m.copy()
+        if static.window[1] > static.window[0]:
+            lo_r, hi_r, lo_c, hi_c = static.window
+    windows: list[Window] = []
+    kept: list[tuple[F64, F64, float]] = []
+    for k in range(capsules.count):
+        a, b, r = capsules.a_m[k], capsules.b_m[k], float(capsules.radius_m[k])
+        window = capsule_window(camera, a, b, r)
+        if window is None:
+            continue
+        windows.append(window)
+        kept.append((a, b, r))
+        r0, r1, c0, c1 = window
+        lo_r, lo_c, hi_r, hi_c = min(lo_r, r0), min(lo_c, c0), max(hi_r, r1), max(hi_c, c1)
+    sizes = [(r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in windows]
+    if sum(sizes) > _FUSED_RAYS:
+        # Large windows: gathering the rays costs more than the per-call overhead saved.
+        ux, uy, uz = _ray_planes(camera)
+        for (r0, r1, c0, c1), (a, b, r) in zip(windows, kept, strict=True):
+            t = _ray_capsule_distance(ux[r0:r1, c0:c1], uy[r0:r1, c0:c1], uz[r0:r1, c0:c1], a, b, r)
+            np.minimum(depth[r0:r1, c0:c1], t.astype(np.float32), out=depth[r0:r1, c0:c1])
+    elif windows:
+        parts = [pixel[r0:r1, c0:c1].ravel() for r0, r1, c0, c1 in windows]
+        index = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        # (14, N): each ray's capsule constants (repeat and take: far cheaper than fancy indexing)
+        constants = [_capsule_constants(a, b, r) for a, b, r in kept]
+        params = np.repeat(np.array(constants, np.float64).T, sizes, axis=1)
+        ux, uy, uz = np.take(rays, index, axis=1)
+        t = _ray_capsules_distance(ux, uy, uz, params).astype(np.float32)
+        np.minimum.at(depth.reshape(-1), index, t)
+    window_all = (lo_r, hi_r, lo_c, hi_c) if hi_r > lo_r else (0, 0, 0, 0)
+    depth.setflags(write=False)
+    return ModelImage(depth, window_all)
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_stack(camera: CameraModel) -> tuple[F64, NDArray[np.intp]]:
+    """The camera's unit rays as one contiguous float64 (3, H * W), and pixel indices (H, W)."""
+    stack = np.ascontiguousarray(camera.unit_rays.reshape(-1, 3).T)
+    stack.setflags(write=False)
+    pixel = np.arange(camera.shape[0] * camera.shape[1], dtype=np.intp).reshape(camera.shape)
+    pixel.setflags(write=False)
+    return stack, pixel
+
+
+def _capsule_constants(a_m: F64, b_m: F64, radius_m: float) -> tuple[float, ...]:
+    """The 14 constants of one capsule for :func:`_ray_capsules_distance`.
+
+    Computed as :func:`_ray_capsule_distance` computes them, operation for operation.
+    """
+    rr = radius_m * radius_m
+    ca = float(a_m @ a_m) - rr
+    cb = float(b_m @ b_m) - rr
+    axis = b_m - a_m
+    length = float(np.linalg.norm(axis))
+    if length <= 1e-12:
+        # No lateral surface: a length below every position along the axis.
+        return (*a_m.tolist(), ca, *b_m.tolist(), cb, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0)
+    n = axis / length
+    an = float(a_m @ n)
+    c = float(a_m @ a_m) - an * an - rr
+    return (*a_m.tolist(), ca, *b_m.tolist(), cb, *n.tolist(), an, c, length)
+
+
+def _ray_capsules_distance(ux: F64, uy: F64, uz: F64, params: F64) -> F64:
+    """:func:`_ray_capsule_distance` of each ray (N,) with its own capsule's constants (14, N).
+
+    Per ray the same IEEE operations in the same order, so the same result bit
+    for bit (the nearest of the three entry points is exact in any order).
+    """
+    ax, ay, az, ca, bx, by, bz, cb, nx, ny, nz, an, c, length = params
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # End sphere a; ``ua`` is also the lateral surface's u.a.
+        ua = ux * ax + uy * ay + uz * az
+        disc = ua * ua - ca
+        t = ua - np.sqrt(disc)
+        best = np.where((disc >= 0) & (t > _T_MIN_M), t, np.inf)
+        # End sphere b.
+        bc = ux * bx + uy * by + uz * bz
+        disc = bc * bc - cb
+        t = bc - np.sqrt(disc)
+        np.minimum(best, np.where((disc >= 0) & (t > _T_MIN_M), t, np.inf), out=best)
+        # Lateral surface: |(t u - a) - ((t u - a).n) n| = r, a quadratic in t.
+        un = ux * nx + uy * ny + uz * nz
+        qa = 1.0 - un * un
+        half_b = -(ua - an * un)
+        disc = half_b * half_b - qa * c
+        t = (-half_b - np.sqrt(disc)) / qa
+        s = t * un - an
+        hit = (disc >= 0) & (qa > 1e-12) & (t > _T_MIN_M) & (s >= 0) & (s <= length)
+    np.minimum(best, np.where(hit, t, np.inf), out=best)
+    return best
+
+
+def render_depth_per_capsule(
+    camera: CameraModel, capsules: CameraCapsules, static: ModelImage | None = None
+) -> ModelImage:
+    """Reference of :func:`render_depth`: one capsule at a time over its image window.
+
+    The same operations per ray as :func:`render_depth` (which computes every
+    capsule's window in one pass), so the images agree bit for bit (tested).
     """
     ux, uy, uz = _ray_planes(camera)
     lo_r, lo_c, hi_r, hi_c = camera.shape[0], camera.shape[1], 0, 0
@@ -266,7 +383,7 @@ def point_segment_distance(points: F64, a_m: F64, b_m: F64) -> tuple[F64, F64]:
     if length_sq <= 1e-24:
         s = np.zeros(points.shape[0])
     else:
-        s = np.clip(((points - a_m) @ axis) / length_sq, 0.0, 1.0)
+        s = _clip01(((points - a_m) @ axis) / length_sq)
     closest = a_m + s[:, None] * axis
     return np.sqrt(((points - closest) ** 2).sum(axis=1)), closest
 
@@ -544,13 +661,13 @@ def segment_capsule_pairs_distance(p0: F64, p1: F64, a_m: F64, b_m: F64, radius_
     b = (d1 * d2).sum(axis=1)
     denom = a * e - b * b
     with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.where(denom > eps, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+        s = np.where(denom > eps, _clip01((b * f - c * e) / denom), 0.0)
         t = np.where(e > eps, (b * s + f) / e, 0.0)
-        s_low = np.where(a > eps, np.clip(-c / a, 0.0, 1.0), 0.0)
-        s_high = np.where(a > eps, np.clip((b - c) / a, 0.0, 1.0), 0.0)
+        s_low = np.where(a > eps, _clip01(-c / a), 0.0)
+        s_high = np.where(a > eps, _clip01((b - c) / a), 0.0)
         s = np.where(t < 0.0, s_low, np.where(t > 1.0, s_high, s))
-        t = np.clip(t, 0.0, 1.0)
-        t = np.where(a > eps, t, np.where(e > eps, np.clip(f / e, 0.0, 1.0), 0.0))
+        t = _clip01(t)
+        t = np.where(a > eps, t, np.where(e > eps, _clip01(f / e), 0.0))
         s = np.where(e > eps, s, s_low)
     gap = r + d1 * s[:, None] - d2 * t[:, None]
     return np.asarray(np.sqrt((gap * gap).sum(axis=1)) - radius_m, np.float64)
@@ -584,18 +701,18 @@ def segment_segment_closest(p0: F64, p1: F64, q0: F64, q1: F64) -> tuple[F64, F6
     if e <= eps:
         t = np.zeros(n)
         with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.where(a > eps, np.clip(-c / a, 0.0, 1.0), 0.0)
+            s = np.where(a > eps, _clip01(-c / a), 0.0)
     else:
         denom = a * e - b * b
         with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.where(denom > eps, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+            s = np.where(denom > eps, _clip01((b * f - c * e) / denom), 0.0)
             t = (b * s + f) / e
-            s_low = np.where(a > eps, np.clip(-c / a, 0.0, 1.0), 0.0)
-            s_high = np.where(a > eps, np.clip((b - c) / a, 0.0, 1.0), 0.0)
+            s_low = np.where(a > eps, _clip01(-c / a), 0.0)
+            s_high = np.where(a > eps, _clip01((b - c) / a), 0.0)
         s = np.where(t < 0.0, s_low, np.where(t > 1.0, s_high, s))
-        t = np.clip(t, 0.0, 1.0)
+        t = _clip01(t)
         # With a zero-length p the parameter on q follows from the point alone.
-        t = np.where(a > eps, t, np.clip(f / e, 0.0, 1.0))
+        t = np.where(a > eps, t, _clip01(f / e))
     cp = p0 + d1 * s[:, None]
     cq = q0 + d2 * t[:, None]
     return np.sqrt(((cp - cq) ** 2).sum(axis=1)), cp, cq
@@ -677,9 +794,9 @@ def separation(
     Each valid object pixel stands for the segment of its ray from the measured
     distance to ``far_m`` (the camera cannot see behind a surface); an invalid
     one for its whole ray up to ``far_m``. The distance to a capsule is the
-    segment-to-axis distance minus the radius, clamped at 0. Exact; rays whose
-    pixel lies outside a capsule's window grown by the current best distance
-    cannot come nearer and are skipped.
+    segment-to-axis distance minus the radius, clamped at 0. Exact; (ray,
+    capsule) pairs that a cheap lower bound shows cannot come nearer than the
+    best are skipped.
 
     >>> cam = CameraModel.from_fov(1, 1, 10, 10)
     >>> caps = CameraCapsules(np.array([[0.5, 0, 2.0]]), np.array([[0.5, 0, 2.0]]), np.array([0.1]))
@@ -720,29 +837,16 @@ def separation(
         best = float(per_point[i, k])
         point = rays[valid_index[i]] * start[valid_index[i]]
         best_pair = (point, point, "visible")
-    cols = camera.width_px
-    rows_px = object_index // cols
-    cols_px = object_index % cols
-    # Shadows can come nearer than ``best`` only through a capsule grown by ``best``:
-    # their rays must cross its image window. Only those (ray, capsule) pairs are
-    # computed; every other pair is at least ``best`` away, so the nearest pair and
-    # its row-major order (the tie-break of the full (N, K) argmin) are unchanged.
-    grow = max(best, 0.0) if math.isfinite(best) else None
-    if grow is None:
-        pair_mask = np.ones((object_index.size, capsules.count), bool)
+    # Shadows can come nearer than ``best`` only where a cheap lower bound of the
+    # (ray, capsule) pair's distance allows it (:func:`_pairs_that_may_win`): only
+    # those pairs are computed exactly; every other pair is farther than the best,
+    # so the nearest pair and its row-major order (the tie-break of the full
+    # (N, K) argmin) are unchanged.
+    count = capsules.count
+    if object_index.size * count > _BOUND_PAIRS:
+        pair_i, pair_k = _pairs_that_may_win(rays, start, end, capsules, best)
     else:
-        pair_mask = np.zeros((object_index.size, capsules.count), bool)
-        for k in range(capsules.count):
-            a, b, r = capsules.a_m[k], capsules.b_m[k], float(capsules.radius_m[k])
-            window = capsule_window(camera, a, b, r + grow + 1e-6)
-            if window is None:
-                continue
-            r0, r1, c0, c1 = window
-            pair_mask[:, k] = (rows_px >= r0) & (rows_px < r1) & (cols_px >= c0) & (cols_px < c1)
-    pair_i, pair_k = np.nonzero(pair_mask)
-    if pair_i.size > _BOUND_PAIRS:
-        keep_pairs = _pairs_that_may_win(rays, start, end, capsules, pair_i, pair_k, best)
-        pair_i, pair_k = pair_i[keep_pairs], pair_k[keep_pairs]
+        pair_i, pair_k = np.divmod(np.arange(object_index.size * count), count)
     if pair_i.size:
         p0 = rays[pair_i] * start[pair_i, None]
         p1 = rays[pair_i] * end[pair_i, None]
@@ -762,15 +866,7 @@ def separation(
     _, object_point, source = best_pair
     if best <= 0.0:
         return Separation(0.0, object_point.copy(), object_point.copy(), source)
-    per_capsule = [
-        point_segment_distance(object_point[None, :], capsules.a_m[k], capsules.b_m[k])[0][0]
-        - capsules.radius_m[k]
-        for k in range(capsules.count)
-    ]
-    nearest = int(np.argmin(per_capsule))
-    _, on_axis = point_segment_distance(
-        object_point[None, :], capsules.a_m[nearest], capsules.b_m[nearest]
-    )
+    nearest, on_axis = _nearest_capsule(object_point, capsules)
     robot_point = _surface_point(on_axis[0], object_point, float(capsules.radius_m[nearest]))
     return Separation(best, robot_point, object_point.copy(), source)
 
@@ -786,31 +882,32 @@ _BOUND_SLACK_M = 1e-6
 
 
 def _pairs_that_may_win(
-    rays: F64,
-    start: F64,
-    end: F64,
-    capsules: CameraCapsules,
-    pair_i: NDArray[np.intp],
-    pair_k: NDArray[np.intp],
-    best: float,
-) -> NDArray[np.intp]:
-    """Indices (ascending) of the shadow pairs that may be nearest, or nearer than ``best``.
+    rays: F64, start: F64, end: F64, capsules: CameraCapsules, best: float
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The (ray, capsule) pairs ``(i, k)``, in row-major order, that may be nearest.
 
     A capsule lies inside the sphere around its midpoint of radius half its length
     plus its radius, so the distance of a ray's segment ``start..end`` to that
-    centre, less that radius, bounds the pair's distance from below (cheap: one
-    dot product). The exact distance of the pairs with the smallest bounds gives
-    an upper bound; every pair that can attain the minimum (or tie with it) has
-    a lower bound no greater than it, and is kept, in its original order.
+    centre, less that radius, bounds the pair's distance from below (one small
+    matrix product for every pair at once). The exact distance of the pairs with
+    the smallest bounds gives an upper bound (with ``best``, the visible points'
+    nearest); every pair that can attain the minimum (or tie with it) has a lower
+    bound no greater than it, and is kept. When few pairs have a lower bound
+    within ``best`` they are all kept, without the exact first pass.
     """
+    count = capsules.count
     centre = 0.5 * (capsules.a_m + capsules.b_m)  # (K, 3)
     reach = 0.5 * np.sqrt(((capsules.b_m - capsules.a_m) ** 2).sum(axis=1)) + capsules.radius_m
-    along = (rays[pair_i] * centre[pair_k]).sum(axis=1)
-    t = np.clip(along, start[pair_i], end[pair_i])
-    gap_sq = t * t - 2.0 * t * along + (centre * centre).sum(axis=1)[pair_k]
-    lower = np.sqrt(np.maximum(gap_sq, 0.0)) - reach[pair_k] - _BOUND_SLACK_M
+    along = rays @ centre.T  # (N, K)
+    t = np.minimum(np.maximum(along, start[:, None]), end[:, None])
+    gap_sq = t * (t - 2.0 * along) + (centre * centre).sum(axis=1)
+    np.maximum(gap_sq, 0.0, out=gap_sq)
+    lower = (np.sqrt(gap_sq, out=gap_sq) - (reach + _BOUND_SLACK_M)).ravel()
+    keep = np.flatnonzero(lower <= best)
+    if keep.size <= _BOUND_PAIRS:
+        return np.divmod(keep, count)  # few enough to compute them all
     first = np.argpartition(lower, _FIRST_PAIRS)[:_FIRST_PAIRS]
-    i, k = pair_i[first], pair_k[first]
+    i, k = np.divmod(first, count)
     exact = segment_capsule_pairs_distance(
         rays[i] * start[i, None],
         rays[i] * end[i, None],
@@ -819,7 +916,27 @@ def _pairs_that_may_win(
         capsules.radius_m[k],
     )
     bound = min(best, float(exact.min()))
-    return np.flatnonzero(lower <= bound)
+    keep = keep[lower[keep] <= bound]
+    pair_i, pair_k = np.divmod(keep, count)
+    return pair_i, pair_k
+
+
+def _nearest_capsule(point: F64, capsules: CameraCapsules) -> tuple[int, F64]:
+    """The capsule nearest ``point`` (3,) (first of equals) and its axis point (1, 3) there.
+
+    As :func:`point_segment_distance` over every capsule in turn: a one-shot
+    distance to all capsules picks the candidates within rounding of the nearest,
+    and only those are computed that way.
+    """
+    approx = points_capsule_distances(point[None, :], capsules)[0]
+    candidates = np.flatnonzero(approx <= float(approx.min()) + 1e-9)
+    best_k, best_d, best_axis = -1, math.inf, point[None, :]
+    for k in candidates.tolist():
+        d, on_axis = point_segment_distance(point[None, :], capsules.a_m[k], capsules.b_m[k])
+        value = d[0] - capsules.radius_m[k]
+        if value < best_d or best_k < 0:
+            best_k, best_d, best_axis = int(k), float(value), on_axis
+    return best_k, best_axis
 
 
 def points_capsule_distances(points: F64, capsules: CameraCapsules) -> F64:
@@ -833,7 +950,7 @@ def points_capsule_distances(points: F64, capsules: CameraCapsules) -> F64:
     axis = capsules.b_m - capsules.a_m  # (K, 3)
     length_sq = np.maximum((axis * axis).sum(axis=1), 1e-24)  # (K,)
     rel = points[:, None, :] - capsules.a_m[None, :, :]  # (N, K, 3)
-    s = np.clip(np.einsum("nkj,kj->nk", rel, axis) / length_sq, 0.0, 1.0)
+    s = _clip01(np.einsum("nkj,kj->nk", rel, axis) / length_sq)
     diff = rel - s[:, :, None] * axis[None, :, :]
     return np.asarray(np.sqrt(np.einsum("nkj,nkj->nk", diff, diff)) - capsules.radius_m, np.float64)
 
