@@ -144,3 +144,15 @@ def test_nearest_capsule_is_the_first_of_the_per_capsule_loop(seed: int) -> None
         assert k == int(np.argmin(values))
         _, want = rm.point_segment_distance(point[None, :], caps.a_m[k], caps.b_m[k])
         assert np.array_equal(on_axis, want)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_point_distances_equal_the_einsum_reference(seed: int) -> None:
+    rng = np.random.default_rng(400 + seed)
+    caps = _random_capsules(rng, int(rng.integers(1, 8)))
+    points = rng.normal(size=(int(rng.integers(1, 1500)), 3)) * 0.8 + np.array([0.0, 0.0, 2.5])
+    fast = rm.points_capsule_distances(points, caps)
+    reference = rm.points_capsule_distances_reference(points, caps)
+    # Bit for bit where einsum adds three terms as (x + z) + y (numpy's SIMD order here);
+    # within rounding wherever another build orders them otherwise.
+    np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12)

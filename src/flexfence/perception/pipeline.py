@@ -544,9 +544,11 @@ class PerceptionPipeline:
         n = int(sizes.shape[0]) - 1
         object_mask = labels > 0
         robot_label = n + 1
-        labels = np.where(robot_mask, np.int32(robot_label), labels).astype(np.int32)
-        sizes = np.concatenate([sizes, [int(robot_mask.sum())]]).astype(np.int64)
+        np.copyto(labels, np.int32(robot_label), where=robot_mask)  # labels is our own array
+        sizes = np.concatenate([sizes, [int(np.count_nonzero(robot_mask))]]).astype(np.int64)
         regions = Regions(labels, sizes, robot_label, tuple(range(1, n + 1)))
+        # Known already: the robot's pixels, and the objects' (disjoint from them).
+        regions.set_masks(robot_mask, _readonly(object_mask))  # type: ignore[arg-type]
         t2 = clock()
         timings["regions"] = (t2 - t1) * 1e3
 

@@ -140,9 +140,18 @@ def proximity_px(robot_mask: BoolArray, object_mask: BoolArray) -> int | None:
     _check_pair(robot_mask, object_mask)
     if robot_mask.size <= _SMALL_IMAGE_PX:
         # Small images: one distance transform is cheaper than building a k-d tree.
-        if not robot_mask.any() or not object_mask.any():
+        # Only over the bounding box of both sets: the chessboard distance between
+        # two pixels is realised by a path inside their bounding box.
+        both = robot_mask | object_mask
+        rows = np.flatnonzero(both.any(axis=1))
+        if rows.size == 0:
             return None
-        return round(float(robot_distance_transform(robot_mask)[object_mask].min()))
+        cols = np.flatnonzero(both.any(axis=0))
+        box = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+        robot_box, object_box = robot_mask[box], object_mask[box]
+        if not robot_box.any() or not object_box.any():
+            return None
+        return round(float(robot_distance_transform(robot_box)[object_box].min()))
     pair = nearest_pixel_pair(robot_mask, object_mask)
     return None if pair is None else pair[0]
 

@@ -130,15 +130,22 @@ class ReachableSpace:
             (self._coarse_shape[0] * block, self._coarse_shape[1] * block), np.uint8
         )
         self._coarse_buffer = np.zeros(coarse_sentinel + 1, bool)
+        # Each line's border pixel: where it stops without an obstacle.
+        self._rc = np.stack(np.divmod(np.arange(rows * cols), cols), axis=1).astype(np.int32)
+        self._last = self._flat[np.arange(self._flat.shape[0]), self.lengths - 1].astype(np.int64)
 
     def stop_pixels(self, obstacles: BoolArray) -> NDArray[np.int32]:
         """int32 (N, 2): per border pixel (in border order) where its line stopped."""
+        return self._rc[self._stops(obstacles)]
+
+    def _stops(self, obstacles: BoolArray) -> NDArray[np.int64]:
+        """int64 (N,): flat index per border pixel (in border order) where its line stopped."""
         if obstacles.shape != self.shape or obstacles.dtype != np.bool_:
             raise ValueError(
                 f"obstacle map must be bool {self.shape}, got {obstacles.dtype} {obstacles.shape}"
             )
         rows, cols = self.shape
-        stop = self._flat[np.arange(self._flat.shape[0]), self.lengths - 1].astype(np.int64)
+        stop = self._last.copy()
         padded = self._padded
         padded[:rows, :cols] = obstacles
         block = _BLOCK_PX
@@ -154,8 +161,8 @@ class ReachableSpace:
             hits = buffer[flat]
             # The first obstacle, or the border pixel at the latest.
             first = np.minimum(hits.argmax(axis=1), self.lengths[candidates] - 1)
-            stop[candidates] = flat[np.arange(candidates.size), first]
-        return np.stack([stop // cols, stop % cols], axis=1).astype(np.int32)
+            stop[candidates] = np.take_along_axis(flat, first[:, None], axis=1)[:, 0]
+        return stop
 
     def borderline(self, obstacles: BoolArray) -> NDArray[np.int32]:
         """int32 (M, 2): the closed borderline, stop pixels in border order, repeats removed.
@@ -163,8 +170,10 @@ class ReachableSpace:
         Consecutive equal pixels are merged (also last-to-first), so the line is a
         closed polygon through the remembered pixels (Thesis fig. 65f).
         """
-        stops = self.stop_pixels(obstacles)
-        keep = np.any(stops != np.roll(stops, 1, axis=0), axis=1)
+        stop = self._stops(obstacles)
+        keep = np.empty(stop.shape, bool)
+        keep[0] = stop[0] != stop[-1]
+        np.not_equal(stop[1:], stop[:-1], out=keep[1:])
         if not keep.any():
-            return stops[:1]
-        return stops[keep]
+            return self._rc[stop[:1]]
+        return self._rc[stop[keep]]

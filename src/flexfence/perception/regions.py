@@ -343,6 +343,15 @@ class Regions:
     def count(self) -> int:
         return int(self.sizes.shape[0]) - 1
 
+    def set_masks(self, robot_mask: BoolArray, object_mask: BoolArray) -> None:
+        """Give :attr:`robot_mask` and :attr:`object_mask` when the caller has them already.
+
+        They must equal what the properties compute (``labels == robot_id``, and
+        the other labelled pixels); the caller's arrays are then used as they are.
+        """
+        self.__dict__["robot_mask"] = robot_mask
+        self.__dict__["object_mask"] = object_mask
+
     @cached_property
     def robot_mask(self) -> BoolArray:
         """bool (H, W): the robot's region (all False if none)."""

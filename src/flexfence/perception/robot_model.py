@@ -942,6 +942,10 @@ def _nearest_capsule(point: F64, capsules: CameraCapsules) -> tuple[int, F64]:
 def points_capsule_distances(points: F64, capsules: CameraCapsules) -> F64:
     """Surface distance (N, K) in metres of points (N, 3) to each of K capsules (< 0 inside).
 
+    Per coordinate on (N, K) planes, with the three-term sums in the order numpy's
+    ``einsum`` adds them (first and last term, then the middle one), so that it
+    equals :func:`points_capsule_distances_reference` (tested).
+
     >>> caps = CameraCapsules(np.zeros((2, 3)), np.array([[1.0, 0, 0], [0, 1.0, 0]]),
     ...                       np.array([0.1, 0.2]))
     >>> points_capsule_distances(np.array([[0.5, 0.3, 0.0]]), caps).round(6).tolist()
@@ -949,8 +953,24 @@ def points_capsule_distances(points: F64, capsules: CameraCapsules) -> F64:
     """
     axis = capsules.b_m - capsules.a_m  # (K, 3)
     length_sq = np.maximum((axis * axis).sum(axis=1), 1e-24)  # (K,)
+    a = capsules.a_m
+    ax, ay, az = axis[:, 0].copy(), axis[:, 1].copy(), axis[:, 2].copy()
+    rx = points[:, 0:1] - a[:, 0]  # (N, K)
+    ry = points[:, 1:2] - a[:, 1]
+    rz = points[:, 2:3] - a[:, 2]
+    s = _clip01((rx * ax + rz * az + ry * ay) / length_sq)
+    dx = rx - s * ax
+    dy = ry - s * ay
+    dz = rz - s * az
+    return np.asarray(np.sqrt(dx * dx + dz * dz + dy * dy) - capsules.radius_m, np.float64)
+
+
+def points_capsule_distances_reference(points: F64, capsules: CameraCapsules) -> F64:
+    """Reference of :func:`points_capsule_distances`: (N, K, 3) broadcast and ``einsum``."""
+    axis = capsules.b_m - capsules.a_m  # (K, 3)
+    length_sq = np.maximum((axis * axis).sum(axis=1), 1e-24)  # (K,)
     rel = points[:, None, :] - capsules.a_m[None, :, :]  # (N, K, 3)
-    s = _clip01(np.einsum("nkj,kj->nk", rel, axis) / length_sq)
+    s = np.clip(np.einsum("nkj,kj->nk", rel, axis) / length_sq, 0.0, 1.0)
     diff = rel - s[:, :, None] * axis[None, :, :]
     return np.asarray(np.sqrt(np.einsum("nkj,nkj->nk", diff, diff)) - capsules.radius_m, np.float64)
 
