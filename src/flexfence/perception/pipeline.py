@@ -557,7 +557,9 @@ class PerceptionPipeline:
         d_obj = flat_d[object_index]
         valid_obj = np.isfinite(d_obj) & (d_obj > 0)
         rays = self.camera.unit_rays.reshape(-1, 3)
-        points_cam = rays[object_index[valid_obj]] * d_obj[valid_obj, None].astype(np.float64)
+        points_cam = np.take(rays, object_index[valid_obj], axis=0) * d_obj[valid_obj, None].astype(
+            np.float64
+        )
 
         # Seen contact: object points within reach that are not mixed pixels of an edge.
         contact, contact_points = False, 0

@@ -109,7 +109,9 @@ class ReachableSpace:
         flat = np.full((len(lines), width), sentinel, np.int64)
         for i, line in enumerate(lines):
             flat[i, : len(line)] = line[:, 0] * cols + line[:, 1]
-        self._flat = flat.astype(np.int32 if rows * cols < 2**31 - 1 else np.int64)
+        self._flat: NDArray[np.signedinteger] = flat.astype(
+            np.int32 if rows * cols < 2**31 - 1 else np.int64
+        )
         self._buffer = np.zeros(rows * cols + 1, bool)
         # Coarse pass: a line needs the pixel check only if a block it crosses holds an obstacle.
         block = _BLOCK_PX
@@ -152,13 +154,14 @@ class ReachableSpace:
         # One block row of 8 bytes is one uint64: OR the block's rows, test for non-zero.
         words = padded.view(np.uint64).reshape(self._coarse_shape[0], block, self._coarse_shape[1])
         self._coarse_buffer[:-1] = np.bitwise_or.reduce(words, axis=1).ravel() != 0
-        candidates = np.flatnonzero(self._coarse_buffer[self._coarse].any(axis=1))
+        # np.take: indexing with int32 arrays is several times slower.
+        candidates = np.flatnonzero(np.take(self._coarse_buffer, self._coarse).any(axis=1))
         if candidates.size:
             buffer = self._buffer
             buffer[:-1] = obstacles.ravel()
             buffer[-1] = True
             flat = self._flat[candidates]
-            hits = buffer[flat]
+            hits = np.take(buffer, flat)
             # The first obstacle, or the border pixel at the latest.
             first = np.minimum(hits.argmax(axis=1), self.lengths[candidates] - 1)
             stop[candidates] = np.take_along_axis(flat, first[:, None], axis=1)[:, 0]

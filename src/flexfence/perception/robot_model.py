@@ -813,7 +813,7 @@ def separation(
         return Separation(0.0, point, point.copy(), "robot-shadow")
     if whole_ray_index is not None and whole_ray_index.size:
         object_index = np.concatenate([object_index, whole_ray_index])
-    rays = camera.unit_rays.reshape(-1, 3)[object_index]
+    rays = np.take(camera.unit_rays.reshape(-1, 3), object_index, axis=0)
     d = distance_m.reshape(-1)[object_index].astype(np.float64)
     end = far_m.reshape(-1)[object_index].astype(np.float64)
     valid = np.isfinite(d) & (d > 0)
@@ -848,10 +848,15 @@ def separation(
     else:
         pair_i, pair_k = np.divmod(np.arange(object_index.size * count), count)
     if pair_i.size:
-        p0 = rays[pair_i] * start[pair_i, None]
-        p1 = rays[pair_i] * end[pair_i, None]
+        pair_rays = np.take(rays, pair_i, axis=0)
+        p0 = pair_rays * np.take(start, pair_i)[:, None]
+        p1 = pair_rays * np.take(end, pair_i)[:, None]
         dist = segment_capsule_pairs_distance(
-            p0, p1, capsules.a_m[pair_k], capsules.b_m[pair_k], capsules.radius_m[pair_k]
+            p0,
+            p1,
+            np.take(capsules.a_m, pair_k, axis=0),
+            np.take(capsules.b_m, pair_k, axis=0),
+            np.take(capsules.radius_m, pair_k),
         )
         j = int(np.argmin(dist))
         k = int(pair_k[j])
@@ -909,11 +914,11 @@ def _pairs_that_may_win(
     first = np.argpartition(lower, _FIRST_PAIRS)[:_FIRST_PAIRS]
     i, k = np.divmod(first, count)
     exact = segment_capsule_pairs_distance(
-        rays[i] * start[i, None],
-        rays[i] * end[i, None],
-        capsules.a_m[k],
-        capsules.b_m[k],
-        capsules.radius_m[k],
+        np.take(rays, i, axis=0) * np.take(start, i)[:, None],
+        np.take(rays, i, axis=0) * np.take(end, i)[:, None],
+        np.take(capsules.a_m, k, axis=0),
+        np.take(capsules.b_m, k, axis=0),
+        np.take(capsules.radius_m, k),
     )
     bound = min(best, float(exact.min()))
     keep = keep[lower[keep] <= bound]
