@@ -232,6 +232,16 @@ class IntrusionDetector:
 
     def detect(self, distance_m: NDArray[np.float32], amplitude: NDArray[np.uint16]) -> BoolArray:
         """bool (H, W) filtered intrusion map of one frame (float32 metres, uint16 counts)."""
+        return self.detect_with_valid(distance_m, amplitude)[0]
+
+    def detect_with_valid(
+        self, distance_m: NDArray[np.float32], amplitude: NDArray[np.uint16]
+    ) -> tuple[BoolArray, BoolArray]:
+        """As :meth:`detect`, also returning bool (H, W): the pixels with a valid distance.
+
+        "Valid distance" is finite and positive (the amplitude threshold aside), as
+        :func:`valid_mask` without an amplitude; computed once for both uses.
+        """
         self.camera.check_image(distance_m, "distance")
         self.camera.check_image(amplitude, "amplitude")
         if distance_m.dtype != np.float32 or amplitude.dtype != np.uint16:
@@ -240,7 +250,10 @@ class IntrusionDetector:
                 f"{amplitude.dtype}"
             )
         c = self.config
-        valid = valid_mask(distance_m, amplitude, c.min_amplitude)
+        valid_distance = valid_mask(distance_m)
+        valid = valid_distance
+        if c.min_amplitude > 0:
+            valid = valid_distance & (amplitude >= c.min_amplitude)
         # Thesis 5.2.2.1, on valid pixels only (a zero reading is no measurement, not a near one).
         intrusion = offset_filter(distance_m, self.background.distance_m, self._offset_m, valid)
         if c.invalid_is_intrusion:
@@ -251,7 +264,7 @@ class IntrusionDetector:
             intrusion = plausibility_filter(
                 intrusion, distance_m, self.background.minimum_m, c.plausibility_radius_px
             )
-        return intrusion
+        return intrusion, valid_distance
 
 
 def detect_intrusions(

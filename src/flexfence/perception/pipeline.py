@@ -247,7 +247,9 @@ class PerceptionPipeline:
         self._far_m = np.where(np.isfinite(far), far, np.float32(cfg.shadow_far_m)).astype(
             np.float32
         )
-        self._monitored_px = max(int((~background.unusable).sum()), 1)
+        self._monitored = ~background.unusable
+        self._monitored_count = int(np.count_nonzero(self._monitored))
+        self._monitored_px = max(self._monitored_count, 1)
         self._static_image: rm.ModelImage | None = None
         # The view's edge: an object touching it may go on outside, anywhere beyond it.
         edge = np.zeros(camera.shape, bool)
@@ -351,7 +353,7 @@ class PerceptionPipeline:
         clock = time.perf_counter
         t_start = clock()
 
-        intrusion = self._intrusions.detect(distance_m, amplitude)
+        intrusion, valid_now = self._intrusions.detect_with_valid(distance_m, amplitude)
         t = clock()
         timings["intrusions"] = (t - t_start) * 1e3
 
@@ -423,8 +425,8 @@ class PerceptionPipeline:
             object_points = self._object_points(distance_m, regions.object_mask)
             robot_mask = regions.robot_mask
             t = clock()
-        valid_now = np.isfinite(distance_m) & (distance_m > 0)
-        invalid_fraction = float((~valid_now & ~self.background.unusable).sum()) / float(
+        valid_monitored = np.count_nonzero(valid_now & self._monitored)
+        invalid_fraction = float(self._monitored_count - valid_monitored) / float(
             self._monitored_px
         )
         timings["total"] = (t - t_start) * 1e3
@@ -800,12 +802,14 @@ def _hidden_behind_robot(
     c0, c1 = max(int(cols[0]) - size, 0), min(int(cols[-1]) + size + 1, robot_mask.shape[1])
     full_cols = robot_mask.shape[1]
     window = (slice(r0, r1), slice(c0, c1))
-    distance_m = distance_m[window]
     object_mask = object_mask[window]
+    if not object_mask.any():  # no object pixel near the robot
+        return np.zeros(0, np.intp), np.zeros(0, np.float32)
+    distance_m = distance_m[window]
     robot_mask = robot_mask[window]
     near_depth_m = near_depth_m[window]
     kernel = np.ones((size, size), np.uint8)
-    obj_d = np.where(object_mask, distance_m, -np.inf).astype(np.float32)
+    obj_d = np.where(object_mask, distance_m, np.float32(-np.inf)).astype(np.float32, copy=False)
     obj_d[object_mask & ~np.isfinite(distance_m)] = np.inf  # no distance: may lie anywhere
     farthest_neighbour = cv2.dilate(
         obj_d, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float("-inf")
