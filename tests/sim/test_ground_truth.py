@@ -132,7 +132,10 @@ def test_the_touch_scenario_hand_is_hidden_at_first_then_seen() -> None:
     world = SimWorld(load_builtin("touch"), CellConfig())
     seen = []
     for k in range(28, 40):
-        _, truth = world.render(k / 10.0, k)
+        renders, truth = world.render(k / 10.0, k)
+        truth = replace(
+            truth, contact_seen=SimWorld.contact_seen(truth, [(world.cameras[0], renders[0])])
+        )
         if any(d <= 0 for d in truth.min_distance_robot_person().values()):
             seen.append(truth.contact_seen["operator"])
     assert seen and not seen[0] and seen[-1]

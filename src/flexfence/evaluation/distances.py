@@ -2,9 +2,11 @@
 
 Measuring a run computes the robot-to-person distance in every frame; the
 plain reference, :func:`flexfence.geometry.capsules.min_capsule_distance`,
-loops over capsule pairs in Python. :func:`min_capsule_distance_fast` does the
-same clamped-parameter closest points (Ericson 5.1.9) for all pairs at once
-with numpy; tests/evaluation/test_distances.py checks that both agree.
+loops over capsule pairs in Python. :func:`min_capsule_distance_fast` (in
+:mod:`flexfence.geometry.capsules`, re-exported here; the simulated cell uses it
+too) does the same clamped-parameter closest points (Ericson 5.1.9) for all
+pairs at once with numpy; tests/evaluation/test_distances.py checks that both
+agree.
 Boxes (:class:`flexfence.sim.world.PlacedBox`) are measured by a golden-section
 search along each capsule's axis, after a bounding-sphere test that settles
 most pairs at once.
@@ -13,86 +15,29 @@ most pairs at once.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from flexfence.geometry.capsules import Capsule
+from flexfence.geometry.capsules import (  # the vectorised pairs live with the reference
+    Capsule,
+    distances_to_groups,
+    min_capsule_distance_fast,
+    segment_distances,
+    stack_capsules,
+)
 from flexfence.sim.world import PlacedBox
 
 FloatArray = NDArray[np.float64]
-_EPS = 1e-12
 
-
-def _stack(capsules: Sequence[Capsule]) -> tuple[FloatArray, FloatArray, FloatArray]:
-    a = np.array([c.a_m for c in capsules], dtype=float).reshape(-1, 3)
-    b = np.array([c.b_m for c in capsules], dtype=float).reshape(-1, 3)
-    r = np.array([c.radius_m for c in capsules], dtype=float)
-    return a, b, r
-
-
-def segment_distances(p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatArray) -> FloatArray:
-    """Distances (N, M) between segments ``p0[i]-p1[i]`` (N, 3) and ``q0[j]-q1[j]`` (M, 3), m.
-
-    >>> p0 = np.array([[0.0, 0, 0]]); p1 = np.array([[1.0, 0, 0]])
-    >>> q0 = np.array([[0.5, 1, 0], [2.0, 0, 0]]); q1 = np.array([[0.5, 2, 0], [3.0, 0, 0]])
-    >>> segment_distances(p0, p1, q0, q1).round(6).tolist()
-    [[1.0, 1.0]]
-    """
-    d1 = (p1 - p0)[:, None, :]  # (N, 1, 3)
-    d2 = (q1 - q0)[None, :, :]  # (1, M, 3)
-    r = p0[:, None, :] - q0[None, :, :]  # (N, M, 3)
-    a = np.broadcast_to(np.sum(d1 * d1, axis=-1), r.shape[:2])
-    e = np.broadcast_to(np.sum(d2 * d2, axis=-1), r.shape[:2])
-    b = np.sum(d1 * d2, axis=-1)
-    c = np.sum(d1 * r, axis=-1)
-    f = np.sum(d2 * r, axis=-1)
-    a_ok, e_ok = a > _EPS, e > _EPS
-    safe_a = np.where(a_ok, a, 1.0)
-    safe_e = np.where(e_ok, e, 1.0)
-    denom = a * e - b * b
-    s = np.where(
-        denom > _EPS, np.clip((b * f - c * e) / np.where(denom > _EPS, denom, 1.0), 0, 1), 0.0
-    )
-    t = (b * s + f) / safe_e
-    low, high = t < 0.0, t > 1.0
-    s = np.where(
-        low, np.clip(-c / safe_a, 0, 1), np.where(high, np.clip((b - c) / safe_a, 0, 1), s)
-    )
-    t = np.clip(t, 0.0, 1.0)
-    # degenerate segments (points), as in the reference
-    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / safe_a, 0, 1), s))
-    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / safe_e, 0, 1), t))
-    closest = r + d1 * s[..., None] - d2 * t[..., None]
-    return np.asarray(np.linalg.norm(closest, axis=-1), dtype=float)
-
-
-def min_capsule_distance_fast(group_a: Sequence[Capsule], group_b: Sequence[Capsule]) -> float:
-    """Smallest surface distance (m) between the groups; ``inf`` if either is empty."""
-    if not group_a or not group_b:
-        return math.inf
-    pa, pb, ra = _stack(group_a)
-    qa, qb, rb = _stack(group_b)
-    gaps = segment_distances(pa, pb, qa, qb) - ra[:, None] - rb[None, :]
-    return float(gaps.min())
-
-
-def distances_to_groups(
-    robot: Sequence[Capsule], groups: Mapping[str, Sequence[Capsule]]
-) -> dict[str, float]:
-    """Smallest surface distance (m) from ``robot`` to each non-empty group, in one pass."""
-    names = [name for name, caps in groups.items() if caps]
-    if not robot or not names:
-        return {}
-    everyone = [c for name in names for c in groups[name]]
-    pa, pb, ra = _stack(robot)
-    qa, qb, rb = _stack(everyone)
-    gaps = (segment_distances(pa, pb, qa, qb) - ra[:, None] - rb[None, :]).min(axis=0)
-    starts = np.cumsum([0] + [len(groups[name]) for name in names[:-1]])
-    return {
-        name: float(v) for name, v in zip(names, np.minimum.reduceat(gaps, starts), strict=True)
-    }
+__all__ = [
+    "capsule_box_distance_m",
+    "distances_to_groups",
+    "min_capsule_distance_fast",
+    "segment_distances",
+    "touches_box",
+]
 
 
 def capsule_box_distance_m(capsule: Capsule, box: PlacedBox, iterations: int = 40) -> float:
@@ -145,7 +90,7 @@ def touches_box(capsules: Sequence[Capsule], box: PlacedBox) -> bool:
     """
     if not capsules:
         return False
-    pa, pb, ra = _stack(capsules)
+    pa, pb, ra = stack_capsules(capsules)
     centre = box.centre_m[None, :]
     reach = float(np.linalg.norm(box.half_size_m))
     near = segment_distances(pa, pb, centre, centre)[:, 0] - ra <= reach

@@ -21,7 +21,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexfence.config import CellConfig
-from flexfence.geometry.capsules import Capsule, min_capsule_distance, points_capsules_distance
+from flexfence.geometry.capsules import (
+    Capsule,
+    distances_to_groups,
+    min_capsule_distance,
+    points_capsules_distance,
+)
 from flexfence.planning.routine import RobotRoutine
 from flexfence.robot import kinematics
 from flexfence.sim.camera import Render, SimCamera
@@ -57,6 +62,8 @@ class GroundTruth:
 
     ``labels`` maps camera id to an int16 (H, W) image: 0 no hit, 1 static
     background, 2 robot, 3 reference marker, 10 + i person i, 100 + j object j.
+    ``contact_seen`` maps each person touching the robot to whether a camera sees the
+    touch (:meth:`SimWorld.contact_seen`); empty unless it was computed.
     """
 
     timestamp: float
@@ -310,16 +317,14 @@ class SimWorld:
         """Every camera's frame of the step at ``t_s`` and the ground truth with labels.
 
         A step is rendered once per camera: asking again for the same ``t_s``
-        returns the same frames.
+        returns the same frames. ``contact_seen`` is left empty (it costs a few
+        tenths of a millisecond a step): :meth:`contact_seen` computes it where it
+        is wanted, as the lock-step evaluation does.
         """
         truth = self.step(t_s)
         renders = [self.camera_render(k, t_s, seq) for k in range(len(self.cameras))]
         labels = {c.config.id: r.labels for c, r in zip(self.cameras, renders, strict=True)}
-        return renders, replace(
-            truth,
-            labels=labels,
-            contact_seen=self.contact_seen(truth, list(zip(self.cameras, renders, strict=True))),
-        )
+        return renders, replace(truth, labels=labels)
 
     @staticmethod
     def contact_seen(truth: GroundTruth, views: list[tuple[SimCamera, Render]]) -> dict[str, bool]:
@@ -332,8 +337,9 @@ class SimWorld:
         such hidden contacts apart from the ones perception could flag.
         """
         seen: dict[str, bool] = {}
+        gaps = distances_to_groups(truth.robot, truth.people)  # vectorised: nearly always > 0
         for i, (name, capsules) in enumerate(truth.people.items()):
-            if not capsules or min_capsule_distance(truth.robot, capsules) > 0.0:
+            if not capsules or gaps[name] > 0.0:
                 continue
             seen[name] = False
             for camera, render in views:
