@@ -10,21 +10,28 @@ over TCP, and :meth:`LiveRun.summary` gives the figures ``--json`` prints.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from flexfence.calibration.simulated import calibrate_simulated_cell
 from flexfence.clock import Clock, WallClock
 from flexfence.config import CellConfig
 from flexfence.errors import ConfigError, DataFileError, DeviceError
+from flexfence.frames import Frame
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.perception.background import Background
+from flexfence.robot import kinematics
 from flexfence.robot.client import RobotClient
+from flexfence.robot.state import RobotState
 from flexfence.runtime.components import (
     GoalCounter,
     acquire_background_sim,
@@ -40,6 +47,8 @@ from flexfence.sim.scenario import Scenario
 from flexfence.sim.world import GroundTruth
 
 log = logging.getLogger(__name__)
+
+ARM = kinematics.default_arm()
 
 Progress = Callable[[str, int, int], None]
 """``progress(task, done, total)``: acquisition progress for a progress bar."""
@@ -135,6 +144,35 @@ def parse_host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def warm_up(
+    perception: Any, planner: Any, background: Background, arm: kinematics.ArmModel
+) -> float:
+    """Run copies of ``perception`` and ``planner`` once on the background; seconds taken.
+
+    The first call of numpy's, OpenCV's and the pipeline's code paths costs tens of
+    milliseconds once (lazy set-up, caches). Paid here, before the camera starts, it
+    is not paid by the first frame that may have to stop the robot. The copies go,
+    so the real stages start in the state they were built in.
+    """
+    t0 = time.perf_counter()
+    if perception is None:
+        return 0.0
+    q = np.zeros(kinematics.N_AXES)
+    state = RobotState(t_s=0.0, q_rad=q, T_base_tcp=kinematics.forward(arm, q))
+    frame = Frame(
+        distance=np.ascontiguousarray(background.distance_m, dtype=np.float32),
+        amplitude=np.zeros(background.distance_m.shape, np.uint16),
+        timestamp=0.0,
+        camera_id=background.camera_id,
+    )
+    try:
+        result = copy.deepcopy(perception).process(frame, state)
+        copy.deepcopy(planner).step(result, state, 0.0)
+    except Exception:  # a warm-up is no test of the data: the real stages judge that
+        log.debug("warm-up raised", exc_info=True)
+    return time.perf_counter() - t0
+
+
 class LiveRun:
     """The simulated cell and the threaded runtime, connected over TCP (module docstring).
 
@@ -204,6 +242,10 @@ class LiveRun:
             perception = build_perception(config, data.background, data.calibration)
         planner = make_planner(config, data.calibration, mode, scenario)
         self.planner = planner
+        took = warm_up(
+            perception, planner, data.background, getattr(perception, "arm", None) or ARM
+        )
+        log.debug("perception and planner warmed up in %.1f ms", took * 1e3)
         self.fence = Fence(
             camera=camera,
             client=self.client,
