@@ -136,6 +136,21 @@ class Script:
         return self
 
 
+INTERFACE_KEYS = (
+    "contacts",
+    "contact_time_s",
+    "min_separation_m",
+    "protective_stops",
+    "false_stops",
+    "goals_per_min",
+    "collision_latch_frames",
+    "person_frames",
+    "person_frames_detected",
+    "phantom_region_frames",
+    "seconds_simulated",
+)
+"""Keys scripts rely on in ``flexfence evaluate --json`` (issue 13, "Interfaces")."""
+
 GO = Command(goal=np.eye(4), speed_fraction=1.0)
 STOP = Command.stop_with("test stop")
 

@@ -8,7 +8,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from evaluation.stand_in import CAMERA, GO, PERIOD_S, STOP, Script, StandInResult, StandInStep
+from evaluation.stand_in import (
+    CAMERA,
+    GO,
+    INTERFACE_KEYS,
+    PERIOD_S,
+    STOP,
+    Script,
+    StandInResult,
+    StandInStep,
+)
 from flexfence.evaluation.metrics import (
     LATCH_WINDOW_FRAMES,
     SeparationModel,
@@ -317,19 +326,6 @@ def test_json_has_the_interface_keys_and_is_plain_data() -> None:
 
     metrics = compute_metrics(Script().add({"p": 1.0}).add({"p": -0.1}).steps)
     data = json.loads(json.dumps(metrics.as_json()))
-    for key in (
-        "contacts",
-        "contact_time_s",
-        "min_separation_m",
-        "protective_stops",
-        "false_stops",
-        "goals_per_min",
-        "collision_latch_frames",
-        "person_frames",
-        "person_frames_detected",
-        "phantom_region_frames",
-        "seconds_simulated",
-    ):
-        assert key in data
+    assert set(INTERFACE_KEYS) <= set(data), set(INTERFACE_KEYS) - set(data)
     assert data["contacts"] == 1
     assert isinstance(data["collision_latch_frames"], list)

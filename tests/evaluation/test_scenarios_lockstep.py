@@ -14,6 +14,7 @@ from functools import cache
 
 import pytest
 
+from evaluation.stand_in import INTERFACE_KEYS
 from flexfence.config import CellConfig
 from flexfence.evaluation.campaign import (
     MODES,
@@ -132,20 +133,7 @@ def test_evaluate_json_prints_one_object_with_the_interface_keys() -> None:
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     data = json.loads(result.stdout)
-    for key in (
-        "contacts",
-        "contact_time_s",
-        "min_separation_m",
-        "protective_stops",
-        "false_stops",
-        "goals_per_min",
-        "collision_latch_frames",
-        "person_frames",
-        "person_frames_detected",
-        "phantom_region_frames",
-        "seconds_simulated",
-    ):
-        assert key in data
+    assert set(INTERFACE_KEYS) <= set(data), set(INTERFACE_KEYS) - set(data)
     assert isinstance(data["collision_latch_frames"], list)
 
 

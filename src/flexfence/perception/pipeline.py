@@ -23,6 +23,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import Any
 
 import cv2
 import numpy as np
@@ -431,36 +432,28 @@ class PerceptionPipeline:
         )
         timings["total"] = (t - t_start) * 1e3
 
+        by_method: dict[str, Any]
         if model_out is not None:
-            return PerceptionResult(
-                seq=int(seq),
-                camera_id=self.camera.camera_id,
-                timestamp=float(timestamp),
-                intrusion=_readonly(intrusion),  # type: ignore[arg-type]
-                regions=regions.labels,
-                robot_region=regions.robot_id,
-                object_regions=regions.object_ids,
-                collision=collision,
-                collision_region=collision_region,
-                distance_px=distance_px,
-                distance_m=distance_metric,
-                borderline=borderline,
-                amplitude_bgr=amplitude_bgr,
-                distance_bgr=distance_bgr,
-                offset_flagged=self.offset_flagged,
-                timings_ms=MappingProxyType(timings),
-                robot_method="model",
-                robot_mask=model_out.robot_mask,
-                separation_m=model_out.separation_m,
-                closest_robot_point_m=model_out.closest_robot_point_m,
-                closest_object_point_m=model_out.closest_object_point_m,
-                contact=model_out.contact,
-                contact_points=model_out.contact_points,
-                object_points_m=model_out.object_points_m,
-                model_mismatch_px=model_out.mismatch_px,
-                model_mismatch=model_out.mismatch,
-                invalid_fraction=invalid_fraction,
-            )
+            by_method = {
+                "robot_method": "model",
+                "robot_mask": model_out.robot_mask,
+                "separation_m": model_out.separation_m,
+                "closest_robot_point_m": model_out.closest_robot_point_m,
+                "closest_object_point_m": model_out.closest_object_point_m,
+                "contact": model_out.contact,
+                "contact_points": model_out.contact_points,
+                "object_points_m": model_out.object_points_m,
+                "model_mismatch_px": model_out.mismatch_px,
+                "model_mismatch": model_out.mismatch,
+            }
+        else:
+            by_method = {
+                "robot_method": "thesis",
+                "robot_mask": robot_mask,
+                "separation_m": separation_m,
+                "contact": collision,
+                "object_points_m": object_points,
+            }
         return PerceptionResult(
             seq=int(seq),
             camera_id=self.camera.camera_id,
@@ -478,12 +471,8 @@ class PerceptionPipeline:
             distance_bgr=distance_bgr,
             offset_flagged=self.offset_flagged,
             timings_ms=MappingProxyType(timings),
-            robot_method="thesis",
-            robot_mask=robot_mask,
-            separation_m=separation_m,
-            contact=collision,
-            object_points_m=object_points,
             invalid_fraction=invalid_fraction,
+            **by_method,
         )
 
     # --- the model method (issue 10) ------------------------------------------------------
