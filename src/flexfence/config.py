@@ -644,10 +644,29 @@ class SimConfig(_Frozen):
     )
 
 
+BACK_CORNER_CAMERA: dict[str, Any] = {
+    "id": "cam1",
+    "position_m": (-1.5, 1.5, 2.5),
+    "look_at_m": (1.0, 0.0, 0.6),
+    "image_up_m": (0.0, 0.0, 1.0),
+}
+"""The default cell's second camera: on the back wall in its left corner, 2.5 m up,
+looking across the robot at a point 1 m in front of the base, 0.6 m above the floor."""
+
+
 class CellConfig(_Frozen):
     """Root of the configuration tree for one cell."""
 
-    cameras: list[CameraConfig] = Field(default_factory=lambda: [CameraConfig()], min_length=1)
+    cameras: list[CameraConfig] = Field(
+        default_factory=lambda: [CameraConfig(), CameraConfig(**BACK_CORNER_CAMERA)],
+        min_length=1,
+        description="The cell's cameras, the primary first: the overhead camera of the "
+        "thesis (its method uses it alone) and, with the robot method 'model', any others, "
+        "each with its own background and calibration, fused (flexfence.perception.fusion). "
+        "chosen: the thesis's overhead camera and one in the back corner looking across the "
+        "robot towards the open front, where people come from: it sees the robot's sides "
+        "and undersides that face them, where a hand beneath the arm is hidden from above.",
+    )
     perception: PerceptionConfig = PerceptionConfig()
     planning: PlanningConfig = PlanningConfig()
     robot: RobotConfig = RobotConfig()

@@ -31,6 +31,10 @@ class Frame:
         Frame sequence number of this camera.
     camera_id:
         Id of the camera that captured it.
+    companions:
+        The frames of the cell's other cameras taken at the same capture (one
+        trigger), for fused perception (``flexfence.perception.fusion``); empty
+        with one camera.
     """
 
     distance: NDArray[np.float32]
@@ -38,6 +42,7 @@ class Frame:
     timestamp: float
     seq: int = 0
     camera_id: str = "cam0"
+    companions: tuple[Frame, ...] = ()
 
     def __post_init__(self) -> None:
         if self.distance.ndim != 2 or self.distance.dtype != np.float32:

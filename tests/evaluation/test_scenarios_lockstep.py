@@ -7,6 +7,7 @@ perception methods. Every figure comes from the simulated cell's ground truth
 
 from __future__ import annotations
 
+import copy
 import json
 import subprocess
 import sys
@@ -67,29 +68,12 @@ def test_no_contact_with_a_moving_robot_in_the_safe_modes(name: str, mode: str) 
     assert metrics.contact_time_s == 0.0
 
 
-# Known shortfall (issues 10 and 13, stated in the session note): in the touch scenario the
-# hand reaches beneath the wrist. The camera sees nothing of the touch for its first two
-# frames (truth.contact_seen; the image does not change from the person standing 0.14 m off
-# to the hand 3 cm into the arm), then only the hand's rim within the depth tolerance of
-# the robot's surface; the model method flags it 5 frames after it began, 3 after it came
-# into view. Counting the mixed pixels at the arm's edge instead latches the robot with the
-# person 0.14 m off here and flags people 0.2 m and more away elsewhere.
-# Strict: a fix makes these fail.
-_TOUCH_METHODS = [
-    pytest.param(
-        method,
-        marks=pytest.mark.xfail(
-            reason="model method: touch beneath the wrist seen 5 frames after it began",
-            strict=True,
-        ),
-    )
-    if method == "model"
-    else method
-    for method in ROBOT_METHODS
-]
-
-
-@pytest.mark.parametrize("method", _TOUCH_METHODS)
+# The touch scenario's hand reaches beneath the still wrist: the overhead camera sees
+# nothing of it for the touch's first two frames and then only its rim, within the depth
+# tolerance of the robot's surface (docs/perception.md, "More than one camera"). The
+# default cell's second camera, in the back corner, sees it; fused, the model method latches
+# in time. The thesis's method has the overhead camera alone.
+@pytest.mark.parametrize("method", ROBOT_METHODS)
 @pytest.mark.parametrize("mode", FENCED_MODES)
 def test_the_touch_scenario_latches_within_two_frames(mode: str, method: str) -> None:
     frames = _metrics("touch", mode, method).collision_latch_frames
@@ -98,15 +82,28 @@ def test_the_touch_scenario_latches_within_two_frames(mode: str, method: str) ->
 
 
 @pytest.mark.parametrize("mode", FENCED_MODES)
-def test_the_touch_scenario_is_latched_and_its_start_hidden(mode: str) -> None:
-    # What the model method does meet on the touch (see above): the contact is latched,
-    # no later than 3 frames after the camera can see it, and is not reported hidden.
-    metrics = _metrics("touch", mode, "model")
-    assert metrics.hidden_contacts == 0
-    assert metrics.seen_latch_frames and all(
-        f is not None and f <= 3 for f in metrics.seen_latch_frames
-    ), metrics.seen_latch_frames
-    assert metrics.latches == 1 and metrics.latches_without_contact == 0
+def test_the_touch_latch_comes_with_the_hand_near_and_never_goes(mode: str) -> None:
+    # A latch before the touch is allowed only with the person within 0.2 m (issue 10).
+    scenario = load_builtin("touch")
+    cell = _cell("model")
+    steps = list(
+        run_lockstep(
+            scenario,
+            CellConfig(),
+            seed=scenario.seed,
+            seconds=scenario.duration_s,
+            mode=mode,
+            robot_method="model",
+            background=cell.background,
+            calibration=cell.calibration,
+            perception=copy.deepcopy(cell.perception),
+        )
+    )
+    latched = [k for k, s in enumerate(steps) if s.latched]
+    assert latched and latched == list(range(latched[0], len(steps))), "one latch, kept"
+    at_latch = min(steps[latched[0]].truth.min_distance_robot_person().values())
+    assert at_latch <= 0.2, at_latch
+    assert _metrics("touch", mode, "model").hidden_contacts == 0
 
 
 @pytest.mark.parametrize("method", ROBOT_METHODS)

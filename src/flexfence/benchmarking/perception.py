@@ -138,6 +138,7 @@ def model_scene(
         frame = renders[0].frame
         frames.append((frame.distance, frame.amplitude, truth.robot_joints_rad))
     pipeline = pipelines["model"]
+    assert isinstance(pipeline, PerceptionPipeline)  # one camera: no fusion
     pipeline.stages = Stages(depiction=False, proximity=True, metric_distance=True, reachable=True)
     return pipeline, frames
 

@@ -52,6 +52,7 @@ from flexfence.frames import CameraModel, Frame
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.geometry.markers import (
     DEFAULT_MARKER_FRAMES,
+    MarkerBlob,
     MarkerObservation,
     detect_markers,
     locate_marker,
@@ -314,6 +315,7 @@ def auto(
     n_frames: int = AUTO_FRAMES_PER_POSE,
     positions_m: Sequence[Sequence[float]] = CALIBRATION_POSITIONS_M,
     min_poses: int = MIN_AUTO_POSES,
+    max_residual_m: float = MAX_RESIDUAL_M,
 ) -> tuple[RigidFit, list[MarkerObservation]]:
     """The automated calibration with a robot-carried ball (Thesis 7.2).
 
@@ -321,18 +323,29 @@ def auto(
     averaged, the ball is found and paired with the TCP position forward
     kinematics gives for the joints the robot *reports* (not the commanded ones);
     the transform is the least-squares fit over every pose where it was found.
+    Blobs that stay at one pixel from pose to pose are not the marker
+    (:func:`static_blobs`); a pose that misses the fit by more than
+    ``max_residual_m`` is dropped, worst first, while more than ``min_poses`` remain.
     """
     camera = source.camera
     poses = calibration_poses(arm, positions_m)
     observations: list[MarkerObservation] = []
     tcp_points: list[FloatArray] = []
     fit: RigidFit | None = None
-    for index, q in enumerate(poses):
+    # Every pose is measured first: a bright spot that stays at one pixel while the TCP
+    # moves is no tool marker (a reflector in the cell, e.g. seen by an oblique camera).
+    measured = []
+    for q in poses:
         robot.move_joints(q)
         robot.wait_until_still()
         tcp = kinematics.forward(arm, robot.read_joints())[:3, 3]
         medians = median_images(capture(source, n_frames))
-        blobs = detect_markers(medians.amplitude, medians.distance_m)
+        measured.append((tcp, medians, detect_markers(medians.amplitude, medians.distance_m)))
+    static = static_blobs([blobs for _, _, blobs in measured])
+    for index, (tcp, medians, found) in enumerate(measured):
+        blobs = [b for b in found if not _near_any(b.centroid_rc, static)]
+        if found and not blobs:
+            log.warning("pose %d: only blobs that do not move with the TCP", index + 1)
         if not blobs:
             log.warning("pose %d: tool marker not found in the image, pose skipped", index + 1)
             continue
@@ -370,7 +383,59 @@ def auto(
     fit = least_squares_transform(
         np.array([o.centre_camera_m for o in observations]), np.array(tcp_points)
     )
+    # A marker partly hidden (by the arm, seen from an oblique camera) puts its centre
+    # centimetres off: drop the worst pose while one misses and enough poses remain.
+    while fit.max_residual_m > max_residual_m and len(observations) > min_poses:
+        worst = int(np.argmax(fit.residuals_m))
+        log.warning(
+            "marker at pixel (%.1f, %.1f) misses the fit by %.0f mm (limit %.0f mm): pose dropped",
+            *observations[worst].pixel_rc,
+            fit.residuals_m[worst] * 1e3,
+            max_residual_m * 1e3,
+        )
+        del observations[worst], tcp_points[worst]
+        fit = least_squares_transform(
+            np.array([o.centre_camera_m for o in observations]), np.array(tcp_points)
+        )
     return fit, observations
+
+
+STATIC_BLOB_PX = 1.5
+"""A blob within this many pixels of one in other poses stands still (:func:`static_blobs`)."""
+
+
+def _near_any(centroid_rc: tuple[float, float], points_rc: Sequence[tuple[float, float]]) -> bool:
+    r, c = centroid_rc
+    return any(math.hypot(r - pr, c - pc) <= STATIC_BLOB_PX for pr, pc in points_rc)
+
+
+def static_blobs(
+    blobs_per_pose: Sequence[Sequence[MarkerBlob]], min_poses: int = 3
+) -> list[tuple[float, float]]:
+    """Centroids ``(row, col)`` of blobs found at the same pixel in ``min_poses`` poses or more.
+
+    The tool marker moves with the TCP from pose to pose (the calibration positions
+    are metres apart), so a blob that stays put is a static reflector, never the
+    marker.
+
+    >>> from types import SimpleNamespace as B
+    >>> still, moving = B(centroid_rc=(7.0, 107.5)), B(centroid_rc=(40.0, 50.0))
+    >>> static_blobs([[still], [still, moving], [still, B(centroid_rc=(60.0, 90.0))]])
+    [(7.0, 107.5)]
+    """
+    centroids = [
+        [(float(b.centroid_rc[0]), float(b.centroid_rc[1])) for b in blobs]
+        for blobs in blobs_per_pose
+    ]
+    found: list[tuple[float, float]] = []
+    for k, pose in enumerate(centroids):
+        for rc in pose:
+            if _near_any(rc, found):
+                continue
+            poses = 1 + sum(_near_any(rc, other) for j, other in enumerate(centroids) if j != k)
+            if poses >= min_poses:
+                found.append(rc)
+    return found
 
 
 def finish(

@@ -82,8 +82,10 @@ def calibrate_simulated_cell(
     min_poses: int = MIN_AUTO_POSES,
     max_residual_m: float = MAX_RESIDUAL_M,
     robot: CalibrationRobot | None = None,
+    camera_index: int = 0,
 ) -> tuple[CalibrationResult, SimWorld]:
-    """Calibrate camera 0 of the simulated cell; returns the result and the world (its truth).
+    """Calibrate camera ``camera_index`` of the simulated cell; returns the result and the
+    world (its truth).
 
     Parameters
     ----------
@@ -108,7 +110,7 @@ def calibrate_simulated_cell(
     else:
         remote = robot
         world.joint_source = lambda _t: remote.read_joints()
-    source = SimulatedCamera(world, SimClock(), camera_index=0)
+    source = SimulatedCamera(world, SimClock(), camera_index=camera_index)
     with source:
         if method == "three-point":
             radius = float(REFERENCE_MARKERS[0].radius_m)
@@ -126,6 +128,7 @@ def calibrate_simulated_cell(
                 n_frames=n_frames,
                 positions_m=positions_m,
                 min_poses=min_poses,
+                max_residual_m=max_residual_m,
             )
         result = finish(
             method,

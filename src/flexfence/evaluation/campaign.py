@@ -103,21 +103,34 @@ def no_cell_data(config: CellConfig, robot_method: str, seed: int) -> CellData:
 def lockstep_cell_data(config: CellConfig, robot_method: str, seed: int) -> CellData:
     """What the lock-step runner would make for itself, made once with its own builders.
 
-    The background of the empty cell with the robot parked, the simulation's exact
-    calibration, and a perception pipeline for ``robot_method`` from them.
+    For each camera perception uses (``perceiving_cameras``): the simulation's exact
+    calibration and a background of the empty cell, the first camera's with the robot
+    parked, every other camera's with the robot working and its model's pixels left out
+    (seen from the side, a parked robot would hide what stands behind it); and a
+    perception for ``robot_method`` from them.
     """
     from flexfence.runtime.components import (
         acquire_background_sim,
-        build_perception,
+        build_cell_perception,
+        perceiving_cameras,
         truth_calibration,
     )
     from flexfence.sim.world import SimWorld
 
     empty = empty_cell(CAMPAIGN_SECONDS, seed)
-    background = acquire_background_sim(empty, config, seed=seed)
-    calibration = truth_calibration(SimWorld(empty, config, seed=seed))
-    perception = build_perception(config, background, calibration, robot_method)
-    return CellData(background, calibration, perception)
+    world = SimWorld(empty, config, seed=seed)
+    indices = perceiving_cameras(config, robot_method)
+    calibrations = [truth_calibration(world, k) for k in indices]
+    backgrounds = [
+        acquire_background_sim(
+            empty, config, seed=seed, calibration=None if j == 0 else cal, camera_index=k
+        )
+        for j, (k, cal) in enumerate(zip(indices, calibrations, strict=True))
+    ]
+    perception = build_cell_perception(config, backgrounds, calibrations, robot_method)
+    if len(indices) == 1:
+        return CellData(backgrounds[0], calibrations[0], perception)
+    return CellData(backgrounds, calibrations, perception)
 
 
 def work_goals(config: CellConfig) -> WorkGoals | None:

@@ -3,7 +3,8 @@
 For one scenario, both methods see the same rendered frames:
 
 - ``model`` (issue 10): background learned while the robot works (its model's
-  pixels excluded), the calibration from the simulated camera's true pose;
+  pixels excluded), the calibration from the simulated camera's true pose; every
+  camera of the cell, fused (:mod:`flexfence.perception.fusion`);
 - ``thesis`` (Thesis 5.2.4.3, 5.3): background learned with the robot standing
   at its routine's first pose (the robot is part of the thesis's background),
   the virtual base where the true pose projects the base.
@@ -38,12 +39,15 @@ from flexfence.config import CellConfig, PerceptionConfig
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.geometry.capsules import min_capsule_distance
 from flexfence.perception.background import BackgroundBuilder
+from flexfence.perception.fusion import CameraFusion, FusedResult
 from flexfence.perception.pipeline import (
     PerceptionPipeline,
     PerceptionResult,
     Stages,
     background_exclusion,
 )
+from flexfence.robot.kinematics import forward
+from flexfence.robot.state import RobotState
 from flexfence.sim.scenario import Scenario
 from flexfence.sim.scene import LABEL_PERSON_FIRST
 from flexfence.sim.world import SimWorld
@@ -139,48 +143,60 @@ def build_pipelines(
     seed: int,
     methods: Sequence[str] = METHODS,
     perception: PerceptionConfig | None = None,
-) -> tuple[dict[str, PerceptionPipeline], CalibrationRecord]:
-    """One pipeline per method with its background learned in the empty cell."""
+) -> tuple[dict[str, PerceptionPipeline | CameraFusion], CalibrationRecord]:
+    """One perception per method with its backgrounds learned in the empty cell.
+
+    ``model`` uses every camera of ``config``, fused (``perceiving_cameras``); ``thesis``
+    the first. The calibration returned is the first camera's.
+    """
     empty = SimWorld(_empty_cell(scenario), config, seed=seed + 10_000)
-    camera = empty.cameras[0]
-    calibration = true_calibration(empty)
-    period = 1.0 / camera.config.frame_rate_hz
+    period = 1.0 / empty.cameras[0].config.frame_rate_hz
     base = perception or config.perception
     stages = Stages(depiction=False, proximity=False, metric_distance=False, reachable=False)
-    pipelines: dict[str, PerceptionPipeline] = {}
+    calibrations = [true_calibration(empty, k) for k in range(len(empty.cameras))]
+    pipelines: dict[str, PerceptionPipeline | CameraFusion] = {}
     for method in methods:
         cfg = base.model_copy(update={"robot_method": method})
-        builder = BackgroundBuilder(
-            camera.model,
-            background_frames,
-            blur_kernel_px=cfg.blur_kernel_px,
-            min_amplitude=cfg.min_amplitude,
-            max_invalid_fraction=cfg.background_max_invalid_fraction,
-        )
+        indices = range(len(empty.cameras)) if method == "model" else range(1)
+        builders = [
+            BackgroundBuilder(
+                empty.cameras[k].model,
+                background_frames,
+                blur_kernel_px=cfg.blur_kernel_px,
+                min_amplitude=cfg.min_amplitude,
+                max_invalid_fraction=cfg.background_max_invalid_fraction,
+            )
+            for k in indices
+        ]
         if method == "model":
             empty.set_robot_joints(None)
             for i in range(background_frames):
                 renders, truth = empty.render(-(background_frames - i) * period, i)
-                exclude = background_exclusion(
-                    camera.model,
-                    calibration,
-                    truth.robot_joints_rad,
-                    margin_px=cfg.robot_margin_px,
-                )
-                builder.add_frame(renders[0].frame, exclude)
+                for k, builder in zip(indices, builders, strict=True):
+                    exclude = background_exclusion(
+                        empty.cameras[k].model,
+                        calibrations[k],
+                        truth.robot_joints_rad,
+                        margin_px=cfg.robot_margin_px,
+                    )
+                    builder.add_frame(renders[k].frame, exclude)
         else:
             empty.set_robot_joints(empty.routine.start_q)
             for i in range(background_frames):
                 renders, _ = empty.render(i * period, i)
-                builder.add_frame(renders[0].frame)
-        pipelines[method] = PerceptionPipeline(
-            camera.model,
-            builder.finish(created_s=0.0),
-            config=cfg,
-            calibration=calibration,
-            stages=stages,
-        )
-    return pipelines, calibration
+                builders[0].add_frame(renders[0].frame)
+        each = [
+            PerceptionPipeline(
+                empty.cameras[k].model,
+                builder.finish(created_s=0.0),
+                config=cfg,
+                calibration=calibrations[k],
+                stages=stages,
+            )
+            for k, builder in zip(indices, builders, strict=True)
+        ]
+        pipelines[method] = each[0] if len(each) == 1 else CameraFusion(each)
+    return pipelines, calibrations[0]
 
 
 def run_scenario(
@@ -239,13 +255,19 @@ def run_scenario(
         truth_contact[i] = truth_min <= CONTACT_TRUTH_M
         shown = any(v >= min_visible_px for v in visible)
         for method, pipeline in pipelines.items():
-            result = pipeline.process_arrays(
-                frame.distance,
-                frame.amplitude,
-                seq=i,
-                timestamp=t,
-                robot_q_rad=truth.robot_joints_rad,
-            )
+            result: PerceptionResult | FusedResult
+            if isinstance(pipeline, CameraFusion):
+                q = truth.robot_joints_rad
+                state = RobotState(t_s=t, q_rad=q, T_base_tcp=forward(world.arm, q))
+                result = pipeline.process_frames([r.frame for r in renders], state)
+            else:
+                result = pipeline.process_arrays(
+                    frame.distance,
+                    frame.amplitude,
+                    seq=i,
+                    timestamp=t,
+                    robot_q_rad=truth.robot_joints_rad,
+                )
             fig = figures[method]
             fig.frames += 1
             fig.frames_with_objects += bool(result.object_regions)
@@ -283,7 +305,7 @@ def run_scenario(
     return figures
 
 
-def _object_mask(result: PerceptionResult) -> NDArray[np.bool_]:
+def _object_mask(result: PerceptionResult | FusedResult) -> NDArray[np.bool_]:
     if not result.object_regions:
         return np.zeros(result.regions.shape, bool)
     return np.asarray(np.isin(result.regions, result.object_regions))

@@ -2,6 +2,9 @@
 
 * :func:`build_perception` -- the perception pipeline for a camera, its background and
   calibration (the thesis method's virtual base comes from the calibration's base circle).
+* :func:`perceiving_cameras`, :func:`build_cell_perception` -- which of the cell's cameras
+  perception uses (every one with the ``model`` method, the first with the thesis's),
+  and their pipelines fused (:class:`~flexfence.perception.fusion.CameraFusion`).
 * :func:`make_planner` -- the planner of ``flexfence.planning.planner`` in the given mode.
 * :func:`acquire_background_sim` -- a background of the simulated cell with nobody in it,
   the robot working with its model's pixels left out (given a calibration), or parked
@@ -13,7 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -27,7 +30,8 @@ from flexfence.frames import CameraModel
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.geometry.transforms import apply_transform, invert_transform
 from flexfence.perception.background import Background, BackgroundBuilder
-from flexfence.perception.pipeline import PerceptionPipeline
+from flexfence.perception.fusion import CameraFusion
+from flexfence.perception.pipeline import PerceptionPipeline, Stages
 from flexfence.perception.robot_model import capsules_in_camera, render_depth
 from flexfence.planning.planner import Planner
 from flexfence.planning.routine import WorkRoutine
@@ -52,6 +56,7 @@ def build_perception(
     calibration: CalibrationRecord | None,
     robot_method: str | None = None,
     camera_index: int = 0,
+    stages: Stages | None = None,
 ) -> PerceptionPipeline:
     """The perception pipeline of camera ``camera_index`` (``process(frame, robot_state)``).
 
@@ -68,7 +73,52 @@ def build_perception(
     if robot_method is not None:
         perception = perception.model_copy(update={"robot_method": robot_method})
     try:
-        return PerceptionPipeline(camera, background, config=perception, calibration=calibration)
+        return PerceptionPipeline(
+            camera, background, config=perception, calibration=calibration, stages=stages
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def perceiving_cameras(config: CellConfig, robot_method: str | None) -> list[int]:
+    """Indices of the cameras perception uses: all with the ``model`` method, else the first.
+
+    The thesis's method finds the robot on the virtual base of the overhead camera
+    (Thesis 5.2.3), so it has one camera; ``robot_method`` None is the config's (unset:
+    ``model``, the default with a calibration).
+    """
+    method = robot_method or config.perception.robot_method or "model"
+    return list(range(len(config.cameras))) if method == "model" else [0]
+
+
+def build_cell_perception(
+    config: CellConfig,
+    backgrounds: Sequence[Background],
+    calibrations: Sequence[CalibrationRecord | None],
+    robot_method: str | None = None,
+) -> PerceptionPipeline | CameraFusion:
+    """Perception of the cameras :func:`perceiving_cameras` names, one background and
+    calibration each in that order: the pipeline itself for one camera, else every
+    camera's pipeline fused (``process_frames``)."""
+    indices = perceiving_cameras(config, robot_method)
+    if len(backgrounds) != len(indices) or len(calibrations) != len(indices):
+        raise ConfigError(
+            f"{len(indices)} cameras perceive, got {len(backgrounds)} backgrounds and "
+            f"{len(calibrations)} calibrations"
+        )
+    # The other cameras' results are used for their contact and visible points only
+    # (fusion): their pixel distance and reachable space are not computed.
+    others = Stages(proximity=False, metric_distance=False, reachable=False)
+    pipelines = [
+        build_perception(
+            config, bg, cal, robot_method, camera_index=k, stages=None if j == 0 else others
+        )
+        for j, (k, bg, cal) in enumerate(zip(indices, backgrounds, calibrations, strict=True))
+    ]
+    if len(pipelines) == 1:
+        return pipelines[0]
+    try:
+        return CameraFusion(pipelines)
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -47,8 +47,9 @@ from flexfence.robot.state import RobotState
 from flexfence.runtime.components import (
     GoalCounter,
     acquire_background_sim,
-    build_perception,
+    build_cell_perception,
     make_planner,
+    perceiving_cameras,
     truth_calibration,
 )
 from flexfence.runtime.fence import Fence, check_data_files
@@ -137,8 +138,8 @@ class Lockstep:
         seconds: float,
         mode: str,
         robot_method: str = "thesis",
-        background: Background | None = None,
-        calibration: CalibrationRecord | None = None,
+        background: Background | Sequence[Background] | None = None,
+        calibration: CalibrationRecord | Sequence[CalibrationRecord] | None = None,
         settings: RuntimeSettings | None = None,
         perception: Any = None,
         planner: Any = None,
@@ -151,12 +152,19 @@ class Lockstep:
         cam = self.world.cameras[0]
         self.period_s = 1.0 / cam.config.frame_rate_hz
         self.n_frames = max(1, round(seconds / self.period_s))
-        if calibration is None:
-            calibration = truth_calibration(self.world)
-        if background is None:
-            background = acquire_background_sim(
-                scenario, config, seed=seed, calibration=calibration
-            )
+        # Every camera perception uses, the primary first; one given background or
+        # calibration is the primary's, the others' are made as for the primary.
+        self.camera_indices = perceiving_cameras(config, robot_method)
+        calibrations = _per_camera(calibration, len(self.camera_indices))
+        for j, k in enumerate(self.camera_indices):
+            if calibrations[j] is None:
+                calibrations[j] = truth_calibration(self.world, k)
+        backgrounds = _per_camera(background, len(self.camera_indices))
+        for j, k in enumerate(self.camera_indices):
+            if backgrounds[j] is None:
+                backgrounds[j] = acquire_background_sim(
+                    scenario, config, seed=seed, calibration=calibrations[j], camera_index=k
+                )
         self.core = MotionCore(
             arm=self.world.arm,
             config=MotionConfig.from_robot(config.robot),
@@ -166,13 +174,22 @@ class Lockstep:
         core = self.core
         self.world.joint_source = lambda t_s: core.sync(t_s).q_rad
         self.link = InProcessLink(core, self.clock)
-        problems = check_data_files(
-            cam.model, background, calibration, calibration_required=robot_method == "model"
-        )
+        problems: dict[str, str] = {}
+        for j, k in enumerate(self.camera_indices):
+            found = check_data_files(
+                self.world.cameras[k].model,
+                backgrounds[j],
+                calibrations[j],
+                calibration_required=robot_method == "model",
+            )
+            name = self.world.cameras[k].config.id
+            problems.update({key if j == 0 else f"{key}:{name}": why for key, why in found.items()})
         if perception is None and not problems:
-            perception = build_perception(config, background, calibration, robot_method)
+            perception = build_cell_perception(
+                config, [b for b in backgrounds if b is not None], calibrations, robot_method
+            )
         if planner is None:
-            planner = make_planner(config, calibration, mode, scenario)
+            planner = make_planner(config, calibrations[0], mode, scenario)
         self.planner = planner
         self.link_period_s = config.robot.loop_period_ms / 1000.0
         self.fence = Fence(
@@ -290,16 +307,22 @@ class Lockstep:
             elif kind == "capture":
                 due = payload
                 schedule_next()
-                render = self.world.camera_render(0, t, due.seq)
+                # One trigger for every camera perception uses: their frames of this
+                # capture travel with the primary's (Frame.companions).
+                views = [
+                    (self.world.cameras[k], self.world.camera_render(k, t, due.seq))
+                    for k in self.camera_indices
+                ]
                 truth = self.world.step(t)
                 truth = replace(
                     truth,
-                    labels={cam.config.id: render.labels},
-                    contact_seen=SimWorld.contact_seen(truth, [(cam, render)]),
+                    labels={c.config.id: r.labels for c, r in views},
+                    contact_seen=SimWorld.contact_seen(truth, views),
                 )
-                pending = _Pending(
-                    due.seq, t, render.frame, truth, core_state(self.world.arm, state)
-                )
+                frame = views[0][1].frame
+                if len(views) > 1:
+                    frame = replace(frame, companions=tuple(r.frame for _, r in views[1:]))
+                pending = _Pending(due.seq, t, frame, truth, core_state(self.world.arm, state))
                 if not self.camera_running:
                     yield replace(self._dropped(due.seq, t), truth=truth)
                     continue
@@ -342,6 +365,17 @@ class Lockstep:
         self._last_phase = phase
 
 
+def _per_camera(value: Any, n: int) -> list[Any]:
+    """``value`` as a list of ``n``: a sequence as it is, one item as the first, None as none."""
+    if value is None:
+        return [None] * n
+    if isinstance(value, (list, tuple)):
+        if len(value) != n:
+            raise ValueError(f"{n} cameras perceive, got {len(value)} data files")
+        return list(value)
+    return [value] + [None] * (n - 1)
+
+
 def run_lockstep(
     scenario: Scenario,
     config: CellConfig,
@@ -350,8 +384,8 @@ def run_lockstep(
     seconds: float,
     mode: str,
     robot_method: str = "thesis",
-    background: Background | None = None,
-    calibration: CalibrationRecord | None = None,
+    background: Background | Sequence[Background] | None = None,
+    calibration: CalibrationRecord | Sequence[CalibrationRecord] | None = None,
     settings: RuntimeSettings | None = None,
     perception: Any = None,
     planner: Any = None,
@@ -364,10 +398,14 @@ def run_lockstep(
     seconds: simulated length; ``round(seconds * frame_rate)`` frames.
     mode: planner mode (``flexfence.runtime.components.PLANNER_MODES``).
     robot_method: perception's robot method, ``thesis`` or ``model``.
-    background: default: acquired in the empty simulated cell with the robot parked
-        (:func:`~flexfence.runtime.components.acquire_background_sim`; pass one to
-        save the 500 renders when running many seeds).
-    calibration: default: the simulation's exact calibration.
+    background: one per camera perception uses
+        (:func:`~flexfence.runtime.components.perceiving_cameras`: every camera with
+        the ``model`` method, the first with the thesis's), or one for the first; a
+        missing one is acquired in the empty simulated cell with the robot working and
+        its model's pixels left out
+        (:func:`~flexfence.runtime.components.acquire_background_sim`; pass them to
+        save the 500 renders each when running many seeds).
+    calibration: likewise; default: the simulation's exact calibration of each camera.
     settings: deadlines and the lock-step latency model.
     perception, planner: replace the built ones (tests, other implementations).
     """

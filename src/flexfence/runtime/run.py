@@ -35,8 +35,9 @@ from flexfence.robot.state import RobotState
 from flexfence.runtime.components import (
     GoalCounter,
     acquire_background_sim,
-    build_perception,
+    build_cell_perception,
     make_planner,
+    perceiving_cameras,
 )
 from flexfence.runtime.exchange import Entry, Exchange
 from flexfence.runtime.fence import Fence, check_data_files
@@ -56,11 +57,25 @@ Progress = Callable[[str, int, int], None]
 
 @dataclass
 class DataFiles:
-    """The background and calibration in use, and what happened to get them."""
+    """The background and calibration in use, and what happened to get them.
+
+    ``background`` and ``calibration`` are the first camera's; ``others`` the other
+    cameras' perception uses (:func:`~flexfence.runtime.components.perceiving_cameras`),
+    in their order.
+    """
 
     background: Background
     calibration: CalibrationRecord
     notes: list[str] = field(default_factory=list)
+    others: list[tuple[Background, CalibrationRecord]] = field(default_factory=list)
+
+    @property
+    def backgrounds(self) -> list[Background]:
+        return [self.background, *(b for b, _ in self.others)]
+
+    @property
+    def calibrations(self) -> list[CalibrationRecord]:
+        return [self.calibration, *(c for _, c in self.others)]
 
 
 def prepare_data_files(
@@ -73,7 +88,8 @@ def prepare_data_files(
     clock: Clock,
     progress: Progress | None = None,
 ) -> DataFiles:
-    """Load calibration and background from ``data_dir``, or acquire and save them.
+    """Load calibration and background of every camera perception uses from ``data_dir``,
+    or acquire and save them.
 
     The calibration comes first: the background is then taken with the robot working
     and its model's pixels left out (:func:`acquire_background_sim`).
@@ -82,11 +98,31 @@ def prepare_data_files(
     resolution, a bad checksum) is refused -- never used -- and replaced by a new
     acquisition; ``notes`` says so.
     """
-    from flexfence.sim.camera import camera_model_from_config
-
-    camera = camera_model_from_config(config.cameras[0])
     data_dir.mkdir(parents=True, exist_ok=True)
     notes: list[str] = []
+    pairs = [
+        _camera_data(exchange, config, scenario, data_dir, k, seed, clock, progress, notes)
+        for k in perceiving_cameras(config, None)
+    ]
+    (background, calibration), others = pairs[0], pairs[1:]
+    return DataFiles(background, calibration, notes, others)
+
+
+def _camera_data(
+    exchange: Exchange,
+    config: CellConfig,
+    scenario: Scenario,
+    data_dir: Path,
+    index: int,
+    seed: int,
+    clock: Clock,
+    progress: Progress | None,
+    notes: list[str],
+) -> tuple[Background, CalibrationRecord]:
+    """Camera ``index``'s background and calibration (:func:`prepare_data_files`)."""
+    from flexfence.sim.camera import camera_model_from_config
+
+    camera = camera_model_from_config(config.cameras[index])
     bg_path = data_dir / f"background-{camera.camera_id}.npz"
     cal_path = data_dir / f"calibration-{camera.camera_id}.json"
 
@@ -99,17 +135,17 @@ def prepare_data_files(
             notes.append(f"calibration file refused ({exc}); calibrating again")
     if calibration is None:
         if progress is not None:
-            progress("calibration", 0, 1)
+            progress(f"calibration {camera.camera_id}", 0, 1)
         # The automated calibration (Thesis 7.2) in the simulated cell with the world's robot
         # set directly: over TCP at reduced speed it takes minutes (docs/calibration.md).
-        result, _ = calibrate_simulated_cell("auto", config=config, seed=seed)
+        result, _ = calibrate_simulated_cell("auto", config=config, seed=seed, camera_index=index)
         if progress is not None:
-            progress("calibration", 1, 1)
+            progress(f"calibration {camera.camera_id}", 1, 1)
         calibration = result.to_record()
         exchange.save_calibration(calibration, cal_path, clock.now())
         notes.append(
-            f"automated calibration: {len(result.observations)} poses, rms "
-            f"{result.fit.rms_residual_m * 1e3:.1f} mm, saved to {cal_path}"
+            f"automated calibration of {camera.camera_id}: {len(result.observations)} poses, "
+            f"rms {result.fit.rms_residual_m * 1e3:.1f} mm, saved to {cal_path}"
         )
     background: Background | None = None
     if bg_path.exists():
@@ -123,17 +159,23 @@ def prepare_data_files(
 
         def bg_progress(done: int, total: int) -> None:
             if progress is not None:
-                progress("background", done, total)
+                progress(f"background {camera.camera_id}", done, total)
 
         background = acquire_background_sim(
-            scenario, config, seed=seed, n_frames=n, calibration=calibration, progress=bg_progress
+            scenario,
+            config,
+            seed=seed,
+            n_frames=n,
+            calibration=calibration,
+            camera_index=index,
+            progress=bg_progress,
         )
         exchange.save_background(background, bg_path, clock.now())
         notes.append(
-            f"background of {n} frames acquired (robot model left out), saved to {bg_path}"
+            f"background of {camera.camera_id}: {n} frames acquired (robot model left out), "
+            f"saved to {bg_path}"
         )
-
-    return DataFiles(background, calibration, notes)
+    return background, calibration
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
@@ -145,12 +187,16 @@ def parse_host_port(text: str) -> tuple[str, int]:
 
 
 def warm_up(
-    perception: Any, planner: Any, background: Background, arm: kinematics.ArmModel
+    perception: Any,
+    planner: Any,
+    background: Background | list[Background],
+    arm: kinematics.ArmModel,
 ) -> float:
     """Run copies of ``perception`` and ``planner`` once on the background; seconds taken.
 
-    The first call of numpy's, OpenCV's and the pipeline's code paths costs tens of
-    milliseconds once (lazy set-up, caches). Paid here, before the camera starts, it
+    ``background``: the camera's, or one per camera of a fused perception, the primary
+    first. The first call of numpy's, OpenCV's and the pipeline's code paths costs tens
+    of milliseconds once (lazy set-up, caches). Paid here, before the camera starts, it
     is not paid by the first frame that may have to stop the robot. The copies go,
     so the real stages start in the state they were built in.
     """
@@ -159,14 +205,22 @@ def warm_up(
         return 0.0
     q = np.zeros(kinematics.N_AXES)
     state = RobotState(t_s=0.0, q_rad=q, T_base_tcp=kinematics.forward(arm, q))
-    frame = Frame(
-        distance=np.ascontiguousarray(background.distance_m, dtype=np.float32),
-        amplitude=np.zeros(background.distance_m.shape, np.uint16),
-        timestamp=0.0,
-        camera_id=background.camera_id,
-    )
+    backgrounds = background if isinstance(background, list) else [background]
+    frames = [
+        Frame(
+            distance=np.ascontiguousarray(bg.distance_m, dtype=np.float32),
+            amplitude=np.zeros(bg.distance_m.shape, np.uint16),
+            timestamp=0.0,
+            camera_id=bg.camera_id,
+        )
+        for bg in backgrounds
+    ]
     try:
-        result = copy.deepcopy(perception).process(frame, state)
+        copied = copy.deepcopy(perception)
+        if len(frames) > 1:
+            result = copied.process_frames(frames, state)
+        else:
+            result = copied.process(frames[0], state)
         copy.deepcopy(planner).step(result, state, 0.0)
     except Exception:  # a warm-up is no test of the data: the real stages judge that
         log.debug("warm-up raised", exc_info=True)
@@ -234,17 +288,28 @@ class LiveRun:
         except DeviceError:
             log.warning("controller %s:%d not reachable at start; the link retries", host, port)
         camera = self.cell.camera.camera
-        problems = check_data_files(
-            camera, data.background, data.calibration, calibration_required=False
-        )
+        problems: dict[str, str] = {}
+        backgrounds: list[Background | None] = list(data.backgrounds)
+        calibrations: list[CalibrationRecord | None] = list(data.calibrations)
+        for j, k in enumerate(self.cell.camera.camera_indices):
+            name = config.cameras[k].id
+            if j >= len(backgrounds):  # data files for fewer cameras than perceive
+                backgrounds.append(None)
+                calibrations.append(None)
+            found = check_data_files(
+                self.cell.world.cameras[k].model,
+                backgrounds[j],
+                calibrations[j],
+                calibration_required=j > 0,
+            )
+            problems.update({key if j == 0 else f"{key}:{name}": why for key, why in found.items()})
         perception = None
         if not problems:
-            perception = build_perception(config, data.background, data.calibration)
+            perception = build_cell_perception(config, data.backgrounds, data.calibrations)
         planner = make_planner(config, data.calibration, mode, scenario)
         self.planner = planner
-        took = warm_up(
-            perception, planner, data.background, getattr(perception, "arm", None) or ARM
-        )
+        primary = getattr(perception, "primary", perception)
+        took = warm_up(perception, planner, data.backgrounds, getattr(primary, "arm", None) or ARM)
         log.debug("perception and planner warmed up in %.1f ms", took * 1e3)
         self.fence = Fence(
             camera=camera,

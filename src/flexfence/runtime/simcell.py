@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +32,7 @@ from flexfence.config import CellConfig
 from flexfence.errors import DeviceError
 from flexfence.frames import CameraModel, Frame
 from flexfence.robot.motion import MotionConfig, MotionCore
+from flexfence.runtime.components import perceiving_cameras
 from flexfence.runtime.controller_thread import ControllerThread
 from flexfence.sensors.base import FrameSource
 from flexfence.sensors.simulated import FrameSchedule, ScheduledFrame
@@ -46,6 +47,8 @@ class RealTimeSimCamera(FrameSource):
 
     Frames are stamped with the capture time on ``clock``; the world is rendered at
     scenario time ``(t - start_s) mod loop_s`` (no wrap when ``loop_s`` is None).
+    The cameras ``companion_indices`` are triggered with it: their frames of the same
+    capture come in the frame's ``companions`` (fused perception).
     Counts contacts in the world's truth (a person's distance to the robot dropping
     to zero or below) in :attr:`contacts`.
     """
@@ -57,10 +60,13 @@ class RealTimeSimCamera(FrameSource):
         *,
         camera_index: int = 0,
         loop_s: float | None = None,
+        companion_indices: Sequence[int] = (),
     ) -> None:
         self.world = world
         self.clock = clock
         self.camera_index = camera_index
+        self.companion_indices = tuple(companion_indices)
+        self.camera_indices = (camera_index, *self.companion_indices)
         self.loop_s = loop_s
         self._sim_camera = world.cameras[camera_index]
         self.period_s = 1.0 / self._sim_camera.config.frame_rate_hz
@@ -124,12 +130,19 @@ class RealTimeSimCamera(FrameSource):
                 self.clock.sleep(wait)  # the capture instant (mid-exposure)
             due = self._due
             self.capture_s = due.capture_s
-            render = self.world.camera_render(
-                self.camera_index, self.scenario_time(due.capture_s), due.seq
-            )
-            truth = self.world.step(self.scenario_time(due.capture_s))
+            t_scenario = self.scenario_time(due.capture_s)
+            frames = [
+                dataclasses.replace(
+                    self.world.camera_render(k, t_scenario, due.seq).frame,
+                    timestamp=due.capture_s,
+                )
+                for k in self.camera_indices
+            ]
+            truth = self.world.step(t_scenario)
             self._note_truth(truth)
-            self._frame = dataclasses.replace(render.frame, timestamp=due.capture_s)
+            self._frame = frames[0]
+            if len(frames) > 1:
+                self._frame = dataclasses.replace(frames[0], companions=tuple(frames[1:]))
         due = self._due
         wait = due.delivery_s - self.clock.now()
         if wait > timeout_s:
@@ -188,8 +201,13 @@ class SimCell:
         self.core: MotionCore | None = None
         self.controller: ControllerThread | None = None
         start_q = self.world.routine.start_q
+        # Every camera perception uses is triggered together (perceiving_cameras).
+        indices = perceiving_cameras(config, None)
         self.camera = RealTimeSimCamera(
-            self.world, clock, loop_s=scenario.duration_s if loop else None
+            self.world,
+            clock,
+            loop_s=scenario.duration_s if loop else None,
+            companion_indices=indices[1:],
         )
         camera = self.camera
         if external_robot is None:

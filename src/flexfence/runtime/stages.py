@@ -243,26 +243,40 @@ class PerceptionStage(Stage[FramePacket, ResultPacket]):
         ctx, frame = self.ctx, item.frame
         now = ctx.clock.now()
         sup = ctx.supervisor
-        age = now - frame.timestamp
+        # Every camera's frame of this capture is checked: one stale or blind camera is
+        # a stop, whichever it is.
+        frames = (frame, *frame.companions)
+        oldest = min(frames, key=lambda f: f.timestamp)
+        age = now - oldest.timestamp
         sup.set(
             "frame-age",
             None
             if age <= ctx.max_frame_age_s
-            else f"frame {frame.seq} is {age * 1e3:.0f} ms old "
+            else f"frame {oldest.seq} of {oldest.camera_id} is {age * 1e3:.0f} ms old "
             f"(limit {ctx.max_frame_age_s * 1e3:.0f} ms)",
             now,
         )
-        invalid = invalid_fraction(frame)
+        invalid, blind = max((invalid_fraction(f), f.camera_id) for f in frames)
         limit = ctx.settings.max_invalid_fraction
+        where = f" of {blind}" if frame.companions else ""
         sup.set(
             "invalid",
             None
             if invalid <= limit
-            else f"{invalid:.0%} of the pixels are invalid (limit {limit:.0%})",
+            else f"{invalid:.0%} of the pixels{where} are invalid (limit {limit:.0%})",
             now,
         )
         state = self.state_for(frame.timestamp)
-        result = self.perception.process(frame, state)
+        if frame.companions:
+            process_frames = getattr(self.perception, "process_frames", None)
+            if process_frames is None:
+                raise ValueError(
+                    f"frames of {len(frames)} cameras, but perception fuses none: "
+                    "build it with flexfence.runtime.components.build_cell_perception"
+                )
+            result = process_frames(frames, state)
+        else:
+            result = self.perception.process(frame, state)
         self.last_result = result
         now = ctx.clock.now()
         mismatch = bool(getattr(result, "model_mismatch", False))

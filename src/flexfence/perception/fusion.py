@@ -1,0 +1,239 @@
+"""More than one camera: one perception per camera, one fused result per capture.
+
+The thesis had one camera straight above the cell (3.3); what it cannot see --
+a hand beneath the arm, a person behind the robot's own shadow -- it cannot
+flag (Thesis 7.2 lists "several cameras" among the things left undone). With
+the robot method ``model`` every camera of the cell runs its own
+:class:`~flexfence.perception.pipeline.PerceptionPipeline` (its own background
+and calibration) on its frame of the same capture, and :func:`fuse_results`
+combines them for the planner:
+
+* the **primary** camera (the first, the overhead camera of the thesis) gives
+  everything that is defined in its image: regions, the pixel distance, the
+  reachable-space borderline, the thesis's collision flag;
+* a **contact** seen by any camera is a contact;
+* the **separation** is the primary's conservative separation (its shadows fall
+  nearly straight down, so they are short), lowered by every other camera's
+  *visible* object points: a seen point is occupied space for certain, while
+  the long shadows of an oblique camera would hold the robot back for people
+  who are far away. (Intersecting every camera's unknown space would be
+  tighter still; not built.) It is never larger than the primary's, so it is as
+  conservative as one camera;
+* a **model mismatch** in any camera stops the robot; its pixels add up;
+* the result's ``timestamp`` is the oldest capture time, so a stale frame of
+  any camera is stale for the whole.
+
+Every per-camera result stays in :attr:`FusedResult.results`. Anything else a
+caller reads (``regions``, ``robot_mask``, ``timings_ms``, ...) is the
+primary's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flexfence.frames import Frame
+from flexfence.geometry.capsules import Capsule, points_capsules_distance
+from flexfence.perception.pipeline import PerceptionPipeline, PerceptionResult
+from flexfence.robot.kinematics import link_capsules
+from flexfence.robot.state import RobotState
+
+
+@dataclass(frozen=True, eq=False)
+class FusedResult:
+    """Perception of one capture by every camera (module docstring for the rules).
+
+    Attributes
+    ----------
+    results:
+        One :class:`PerceptionResult` per camera, the primary first.
+    timestamp:
+        Oldest capture time of the frames, s.
+    contact, contact_points:
+        A contact seen by any camera; the seen points within the contact distance,
+        summed over cameras.
+    collision:
+        The primary's collision flag (Thesis 5.3).
+    separation_m:
+        The primary's separation lowered by the other cameras' visible object
+        points, m; NaN when no camera sees an object.
+    closest_robot_point_m, closest_object_point_m:
+        float64 (3,) the pair attaining the separation, robot base frame, or None.
+    object_points_m:
+        float32 (K, 3) visible object points of every camera, robot base frame.
+    model_mismatch, model_mismatch_px:
+        Any camera's mismatch; mismatch pixels summed over cameras.
+    invalid_fraction:
+        The largest invalid fraction of any camera.
+    separation_camera_id:
+        The camera whose points gave the separation (None without one).
+    """
+
+    results: tuple[PerceptionResult, ...]
+    timestamp: float
+    contact: bool
+    contact_points: int
+    collision: bool
+    separation_m: float
+    closest_robot_point_m: NDArray[np.float64] | None
+    closest_object_point_m: NDArray[np.float64] | None
+    object_points_m: NDArray[np.float32]
+    model_mismatch: bool
+    model_mismatch_px: int
+    invalid_fraction: float
+    separation_camera_id: str | None
+
+    @property
+    def primary(self) -> PerceptionResult:
+        """The first camera's result (the overhead camera's)."""
+        return self.results[0]
+
+    @property
+    def camera_ids(self) -> tuple[str, ...]:
+        return tuple(r.camera_id for r in self.results)
+
+    def __getattr__(self, name: str) -> Any:
+        # Only reached for names this class does not define: the primary's fields.
+        if name.startswith("__") or name == "results":
+            raise AttributeError(name)
+        return getattr(self.results[0], name)
+
+
+def _closest_on_capsules(
+    point_m: NDArray[np.float64], capsules: Sequence[Capsule]
+) -> NDArray[np.float64]:
+    """float64 (3,): the point of the capsules' surfaces nearest ``point_m`` (3,), m."""
+    best, best_gap = None, math.inf
+    for c in capsules:
+        axis = c.b_m - c.a_m
+        length2 = float(axis @ axis)
+        u = 0.0 if length2 == 0.0 else min(max(float((point_m - c.a_m) @ axis) / length2, 0.0), 1.0)
+        on_axis = c.a_m + u * axis
+        towards = point_m - on_axis
+        norm = float(np.linalg.norm(towards))
+        gap = norm - c.radius_m
+        if gap < best_gap:
+            best_gap = gap
+            best = on_axis if norm == 0.0 else on_axis + towards * (c.radius_m / norm)
+    assert best is not None
+    return np.asarray(best, np.float64)
+
+
+def fuse_results(
+    results: Sequence[PerceptionResult], capsules: Sequence[Capsule] | None = None
+) -> FusedResult:
+    """Fuse one capture's per-camera results, the primary first (module docstring).
+
+    ``capsules``: the robot's capsules in the robot base frame at the capture time,
+    for the other cameras' visible points (None: only the primary's separation).
+    """
+    if not results:
+        raise ValueError("fuse_results needs at least one camera's result")
+    primary = results[0]
+    separation = float(primary.separation_m)
+    robot_point = primary.closest_robot_point_m
+    object_point = primary.closest_object_point_m
+    by: str | None = primary.camera_id if math.isfinite(separation) else None
+    if capsules:
+        for other in results[1:]:
+            points = np.asarray(other.object_points_m, np.float64).reshape(-1, 3)
+            if not len(points):
+                continue
+            gaps = points_capsules_distance(points, list(capsules))
+            k = int(np.argmin(gaps))
+            gap = max(float(gaps[k]), 0.0)
+            if math.isnan(separation) or gap < separation:
+                separation = gap
+                object_point = points[k].copy()
+                robot_point = _closest_on_capsules(points[k], capsules)
+                by = other.camera_id
+    points_all = [np.asarray(r.object_points_m, np.float32).reshape(-1, 3) for r in results]
+    return FusedResult(
+        results=tuple(results),
+        timestamp=min(float(r.timestamp) for r in results),
+        contact=any(bool(r.contact) for r in results),
+        contact_points=sum(int(r.contact_points) for r in results),
+        collision=bool(primary.collision),
+        separation_m=separation,
+        closest_robot_point_m=robot_point,
+        closest_object_point_m=object_point,
+        object_points_m=np.concatenate(points_all) if len(points_all) > 1 else points_all[0],
+        model_mismatch=any(bool(r.model_mismatch) for r in results),
+        model_mismatch_px=sum(int(r.model_mismatch_px) for r in results),
+        invalid_fraction=max(float(r.invalid_fraction) for r in results),
+        separation_camera_id=by,
+    )
+
+
+class CameraFusion:
+    """Every camera's perception pipeline, run on one capture's frames and fused.
+
+    Parameters
+    ----------
+    pipelines:
+        One pipeline per camera, the primary first; every one with the ``model``
+        robot method (the thesis's method is defined for the overhead camera only).
+    """
+
+    def __init__(self, pipelines: Sequence[PerceptionPipeline]) -> None:
+        if len(pipelines) < 2:
+            raise ValueError("CameraFusion needs two or more cameras; use the pipeline itself")
+        ids = [p.camera.camera_id for p in pipelines]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"camera ids must differ, got {ids}")
+        for p in pipelines:
+            if p.robot_method != "model":
+                raise ValueError(
+                    f"camera '{p.camera.camera_id}': fusing cameras needs the robot method "
+                    f"'model', got '{p.robot_method}'"
+                )
+        self.pipelines = tuple(pipelines)
+        self.primary = self.pipelines[0]
+        self.camera_ids = tuple(ids)
+        self.robot_method = "model"
+
+    @property
+    def camera(self) -> Any:
+        """The primary camera's model."""
+        return self.primary.camera
+
+    def reset(self) -> None:
+        for p in self.pipelines:
+            p.reset()
+
+    def process(self, frame: Frame, robot_state: RobotState | None = None) -> FusedResult:
+        """Refuses one frame: a capture of every camera is needed (:meth:`process_frames`)."""
+        raise ValueError(
+            f"fused perception of cameras {', '.join(self.camera_ids)} got one frame from "
+            f"'{frame.camera_id}' without the others' frames of the same capture"
+        )
+
+    def process_frames(
+        self, frames: Sequence[Frame], robot_state: RobotState | None
+    ) -> FusedResult:
+        """Each camera's frame of one capture, in any order, with the robot at its time.
+
+        Raises ``ValueError`` when a camera's frame is missing or one is foreign.
+        """
+        by_id = {f.camera_id: f for f in frames}
+        missing = [c for c in self.camera_ids if c not in by_id]
+        extra = sorted(set(by_id) - set(self.camera_ids))
+        if missing or extra or len(by_id) != len(frames):
+            raise ValueError(
+                f"fused perception needs one frame of each camera {list(self.camera_ids)}; "
+                f"missing {missing}, unknown {extra}"
+            )
+        results = [
+            p.process(by_id[c], robot_state)
+            for p, c in zip(self.pipelines, self.camera_ids, strict=True)
+        ]
+        capsules = None
+        if robot_state is not None:
+            capsules = link_capsules(self.primary.arm, robot_state.q_rad)
+        return fuse_results(results, capsules)
