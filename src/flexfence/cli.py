@@ -376,6 +376,10 @@ def calibrate(
             "the simulated cell's robot follows the joints it reports."
         ),
     ] = None,
+    camera: Annotated[
+        str | None,
+        typer.Option(help="Id of the camera to calibrate (default: the first, cam0)."),
+    ] = None,
 ) -> None:
     """Calibrate camera to robot on the simulated cell and print the residuals."""
     from flexfence.evaluation.calibration_score import calibrate_and_score
@@ -389,11 +393,15 @@ def calibrate(
     cfg = _load_config(config)
     if seed is None:
         seed = cfg.sim.seed if cfg.sim.seed is not None else 0
+    ids = [c.id for c in cfg.cameras]
+    if camera is not None and camera not in ids:
+        raise ConfigError(f"--camera {camera!r} is not in the cell; its cameras: {', '.join(ids)}")
     options: dict[str, Any] = {
         "config": cfg,
         "seed": seed,
         "frames": frames,
         "marker_pixels": pixels,
+        "camera_index": 0 if camera is None else ids.index(camera),
     }
     with contextlib.ExitStack() as stack:
         if robot is not None:

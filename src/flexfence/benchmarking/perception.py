@@ -160,6 +160,45 @@ def measure_model(width_px: int, height_px: int, repeats: int = 3) -> dict[str, 
     return {stage: float(np.median(values)) for stage, values in samples.items()}
 
 
+def measure_fused(repeats: int = 3, n_frames: int = 30) -> float:
+    """Median wall milliseconds of the default cell's fused perception (two cameras at
+    176 x 144, ``CameraFusion.process_frames``) on frames of ``reach``."""
+    from flexfence.config import CellConfig
+    from flexfence.evaluation.model_quality import build_pipelines
+    from flexfence.perception.fusion import CameraFusion
+    from flexfence.robot.kinematics import forward
+    from flexfence.robot.state import RobotState
+    from flexfence.sim.scenario import load_builtin
+    from flexfence.sim.world import SimWorld
+
+    config = CellConfig()
+    scenario = load_builtin("reach")
+    pipelines, _ = build_pipelines(
+        scenario, config, background_frames=20, seed=scenario.seed, methods=("model",)
+    )
+    fusion = pipelines["model"]
+    assert isinstance(fusion, CameraFusion)
+    for p in fusion.pipelines[:1]:  # the first camera's stages as in flexfence run
+        p.stages = Stages(depiction=False, proximity=True, metric_distance=True, reachable=True)
+    world = SimWorld(scenario, config, seed=scenario.seed)
+    captures = []
+    for i in range(n_frames):
+        t = 3.0 + 0.1 * i
+        renders, truth = world.render(t, i)
+        q = truth.robot_joints_rad
+        state = RobotState(t_s=t, q_rad=q, T_base_tcp=forward(world.arm, q))
+        captures.append(([r.frame for r in renders], state))
+    for frames, state in captures[:3]:  # warm-up
+        fusion.process_frames(frames, state)
+    walls = []
+    for _ in range(repeats):
+        for frames, state in captures:
+            t0 = time.perf_counter()
+            fusion.process_frames(frames, state)
+            walls.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(walls))
+
+
 def run() -> dict[str, float]:
     """Median full-pipeline milliseconds per frame at 176x144 and 640x480, on one core.
 
@@ -179,6 +218,7 @@ def run() -> dict[str, float]:
             for stage, ms in stages.items():
                 logger.info("perception model %dx%d %-16s %.3f ms", width, height, stage, ms)
             figures[f"perception_model_{width}x{height}_ms"] = stages["wall"]
+        figures["perception_model_2cams_176x144_ms"] = measure_fused()
         return figures
     finally:
         cv2.setNumThreads(threads)

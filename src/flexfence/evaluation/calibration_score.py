@@ -107,7 +107,8 @@ def calibrate_and_score(
     :func:`~flexfence.calibration.simulated.calibrate_simulated_cell`), score the result
     against the camera's true pose and, given ``out_path``, write the calibration file."""
     result, world = calibrate_simulated_cell(method, **options)
-    score = score_calibration(result, world.cameras[0].T_world_camera, world.arm)
+    camera = world.cameras[int(options.get("camera_index", 0))]
+    score = score_calibration(result, camera.T_world_camera, world.arm)
     log.info(
         "truth: camera origin off by %.2f mm, rotation by %.3f deg, base centre by %.2f px",
         score.error_mm,

@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from flexfence.config import CellConfig
+from flexfence.config import CameraConfig, CellConfig
 from flexfence.perception.background import BackgroundBuilder
 from flexfence.perception.pipeline import PerceptionPipeline
 from flexfence.sim.scenario import Scenario
@@ -68,12 +68,13 @@ def run_case(
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, float]:
     """Run one case; returns counts of frames with object regions and with the person found."""
-    world = SimWorld(_scenario(clothing), CellConfig(), seed=seed)
+    # The thesis's method has one camera: the overhead one (the others are not rendered).
+    world = SimWorld(_scenario(clothing), CellConfig(cameras=[CameraConfig()]), seed=seed)
     camera = world.cameras[0]
     builder = BackgroundBuilder(camera.model, background_frames)
     period = 1.0 / camera.config.frame_rate_hz
     for i in range(background_frames):
-        frame = world.render(i * period, i)[0][0].frame
+        frame = world.camera_render(0, i * period, i).frame
         builder.add(frame.distance, frame.amplitude)
     centre, radius = base_in_image(world)
     pipeline = PerceptionPipeline(
@@ -82,11 +83,11 @@ def run_case(
     start_s = ENTER_S + 2.0 if clothing is not None else ENTER_S
     with_objects = found = 0
     for i in range(frames):
-        renders, _ = world.render(start_s + i * period, background_frames + i)
-        result = pipeline.process(renders[0].frame)
+        render = world.camera_render(0, start_s + i * period, background_frames + i)
+        result = pipeline.process(render.frame)
         with_objects += bool(result.object_regions)
         if clothing is not None:
-            person = renders[0].labels == LABEL_PERSON_FIRST
+            person = render.labels == LABEL_PERSON_FIRST
             objects = np.isin(result.regions, result.object_regions)
             # found: an object region covers at least a tenth of the person's pixels
             found += bool((objects & person).sum() >= 0.1 * person.sum())
