@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -13,7 +14,6 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from flexfence.robot.kinematics import (
     CAPSULE_NAMES,
-    ArmModel,
     LinearMotion,
     default_arm,
     forward,
@@ -59,7 +59,7 @@ def test_zero_pose_matches_dh_table() -> None:
 
 
 def test_tool_offset_is_in_flange_frame() -> None:
-    arm = ArmModel(**{**ARM.__dict__, "tool_offset_m": (0.0, 0.0, 0.1)})
+    arm = dataclasses.replace(ARM, tool_offset_m=(0.0, 0.0, 0.1))
     T = forward(arm, GENERIC_Q)
     flange = joint_frames(arm, GENERIC_Q)[6]
     np.testing.assert_allclose(T[:3, 3], flange[:3, 3] + 0.1 * flange[:3, 2], atol=1e-12)
@@ -86,9 +86,9 @@ def test_bad_pose_shape_raises() -> None:
 
 def test_arm_model_validates() -> None:
     with pytest.raises(ValueError, match="link_radius_m"):
-        ArmModel(**{**ARM.__dict__, "link_radius_m": (0.1, 0.1)})
+        dataclasses.replace(ARM, link_radius_m=(0.1, 0.1))
     with pytest.raises(ValueError, match="joint_min_rad"):
-        ArmModel(**{**ARM.__dict__, "joint_min_rad": ARM.joint_max_rad})
+        dataclasses.replace(ARM, joint_min_rad=ARM.joint_max_rad)
 
 
 # --------------------------------------------------------------------------- inverse

@@ -39,7 +39,7 @@ Thesis Figure 6.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -67,6 +67,30 @@ _DH_ALPHA = (-_HALF_PI, 0.0, -_HALF_PI, _HALF_PI, -_HALF_PI, 0.0)
 def _tuple6(name: str, values: tuple[float, ...]) -> None:
     if len(values) != N_AXES:
         raise ValueError(f"{name} needs {N_AXES} values, got {len(values)}")
+
+
+@dataclass(frozen=True)
+class _DHChain:
+    """The DH constants of an arm in the form the fast forward chain reads them.
+
+    ``axes`` holds per axis ``(a_m, d_m, theta_offset_rad, cos(alpha), sin(alpha))``,
+    so the chain pays no attribute look-ups and no cos/sin of the constant alphas;
+    ``tool_m`` is the TCP in the flange frame, metres.
+    """
+
+    axes: tuple[tuple[float, float, float, float, float], ...]
+    tool_m: tuple[float, float, float]
+
+    @classmethod
+    def of(cls, arm: ArmModel) -> _DHChain:
+        axes = tuple(
+            (float(a), float(d), float(offset), math.cos(alpha), math.sin(alpha))
+            for a, alpha, d, offset in zip(
+                arm.dh_a_m, arm.dh_alpha_rad, arm.dh_d_m, arm.dh_theta_offset_rad, strict=True
+            )
+        )
+        tx, ty, tz = (float(v) for v in arm.tool_offset_m)
+        return cls(axes, (tx, ty, tz))
 
 
 @dataclass(frozen=True)
@@ -105,6 +129,8 @@ class ArmModel:
     base_radius_m: float
     base_height_m: float
     tool_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # Derived from the fields above once, after they are checked (not an argument).
+    _chain: _DHChain = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in (
@@ -138,6 +164,7 @@ class ArmModel:
             raise ValueError("base_height_m must be at least 2 * base_radius_m")
         if len(self.tool_offset_m) != 3:
             raise ValueError(f"tool_offset_m needs 3 values, got {len(self.tool_offset_m)}")
+        object.__setattr__(self, "_chain", _DHChain.of(self))  # frozen: set once, here
 
 
 def default_arm() -> ArmModel:
@@ -188,35 +215,124 @@ def _as_pose(T: ArrayLike, name: str = "T_base_tcp") -> FloatArray:
 
 
 # --------------------------------------------------------------------------- forward
+#
+# The fast path: one DH chain in plain floats. The motion core asks for the TCP speed
+# in every substep (97,570 times in a 60-run campaign); as a chain of 4x4 numpy
+# products each call made 7 tiny arrays and 6 BLAS calls, which cost more than the
+# arithmetic. The matrix chain is kept as the reference (``*_reference`` below) and
+# tests/robot/test_kinematics_fast.py checks that both agree (BLAS fuses multiply-adds,
+# plain floats do not, so they differ in the last bits: within 1e-12 m / rad).
+
+_Frame = tuple[float, float, float, float, float, float, float, float, float, float, float, float]
+"""A rigid transform as 12 floats: the top three rows of its 4x4 matrix, row by row
+(``r00, r01, r02, x, r10, ..., r22, z``); rotation unitless, origin in metres."""
+
+_IDENTITY: _Frame = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
 
-def _dh(a: float, alpha: float, d: float, theta: float) -> FloatArray:
-    ct, st = math.cos(theta), math.sin(theta)
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    return np.array(
-        [
-            [ct, -st * ca, st * sa, a * ct],
-            [st, ct * ca, -ct * sa, a * st],
-            [0.0, sa, ca, d],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
+def _chain_frames(chain: _DHChain, q: list[float]) -> list[_Frame]:
+    """Frames 0 (base, identity) to 6 (flange) for joint angles ``q`` (6 floats, rad).
+
+    ``T_i+1 = T_i A_i`` with ``A_i = Rz(theta) Tz(d) Tx(a) Rx(alpha)`` written out on
+    the columns X, Y, Z of ``T_i``: the new x axis is ``x = ct X + st Y``; with the
+    in-plane normal ``n = ct Y - st X`` the new y axis is ``ca n + sa Z`` and the new
+    z axis ``ca Z - sa n``; the origin moves by ``a x + d Z``.
+    """
+    r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz = _IDENTITY
+    frames = [_IDENTITY]
+    for qi, (a, d, offset, ca, sa) in zip(q, chain.axes, strict=True):
+        theta = qi + offset
+        ct, st = math.cos(theta), math.sin(theta)
+        x0, x1, x2 = ct * r00 + st * r01, ct * r10 + st * r11, ct * r20 + st * r21
+        n0, n1, n2 = ct * r01 - st * r00, ct * r11 - st * r10, ct * r21 - st * r20
+        px, py, pz = px + a * x0 + d * r02, py + a * x1 + d * r12, pz + a * x2 + d * r22
+        r00, r01, r02 = x0, ca * n0 + sa * r02, ca * r02 - sa * n0
+        r10, r11, r12 = x1, ca * n1 + sa * r12, ca * r12 - sa * n1
+        r20, r21, r22 = x2, ca * n2 + sa * r22, ca * r22 - sa * n2
+        frames.append((r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz))
+    return frames
+
+
+def _tcp_point(chain: _DHChain, flange: _Frame) -> tuple[float, float, float]:
+    """The TCP (x, y, z) in metres: the tool offset carried by the flange frame."""
+    r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz = flange
+    tx, ty, tz = chain.tool_m
+    return (
+        px + r00 * tx + r01 * ty + r02 * tz,
+        py + r10 * tx + r11 * ty + r12 * tz,
+        pz + r20 * tx + r21 * ty + r22 * tz,
     )
 
 
-def _tool(arm: ArmModel) -> FloatArray:
-    T = np.eye(4)
-    T[:3, 3] = arm.tool_offset_m
-    return T
+def _tcp_velocity(
+    frames: list[_Frame], tcp: tuple[float, float, float], qd: list[float]
+) -> tuple[float, float, float]:
+    """Linear TCP velocity (vx, vy, vz), m/s, for joint speeds ``qd`` (6 floats, rad/s).
+
+    ``sum_i qd_i z_i x (p_tcp - o_i)`` over the axes of frames 0..5: the first three
+    rows of the Jacobian times ``qd``, without making the Jacobian.
+    """
+    tx, ty, tz = tcp
+    vx = vy = vz = 0.0
+    for w, frame in zip(qd, frames[:N_AXES], strict=True):
+        zx, zy, zz = frame[2], frame[6], frame[10]
+        dx, dy, dz = tx - frame[3], ty - frame[7], tz - frame[11]
+        vx += w * (zy * dz - zz * dy)
+        vy += w * (zz * dx - zx * dz)
+        vz += w * (zx * dy - zy * dx)
+    return vx, vy, vz
+
+
+def _as_pose_array(frame: _Frame, tcp: tuple[float, float, float]) -> FloatArray:
+    """float64 (4, 4): the rotation of ``frame`` with the origin ``tcp`` (metres)."""
+    r00, r01, r02, _, r10, r11, r12, _, r20, r21, r22, _ = frame
+    x, y, z = tcp
+    return np.array([[r00, r01, r02, x], [r10, r11, r12, y], [r20, r21, r22, z], [0, 0, 0, 1.0]])
 
 
 def _frames(arm: ArmModel, q: FloatArray) -> FloatArray:
-    out = np.empty((N_AXES + 1, 4, 4))
-    out[0] = np.eye(4)
-    for i in range(N_AXES):
-        theta = q[i] + arm.dh_theta_offset_rad[i]
-        A = _dh(arm.dh_a_m[i], arm.dh_alpha_rad[i], arm.dh_d_m[i], theta)
-        out[i + 1] = out[i] @ A
+    """All 7 DH frames, float64 (7, 4, 4), of checked joint angles ``q`` (6,) rad."""
+    out = np.zeros((N_AXES + 1, 4, 4))
+    out[:, :3, :] = np.reshape(_chain_frames(arm._chain, q.tolist()), (N_AXES + 1, 3, 4))
+    out[:, 3, 3] = 1.0
     return out
+
+
+def _forward(arm: ArmModel, q: FloatArray) -> FloatArray:
+    """``T_base_tcp`` float64 (4, 4), metres, of checked joint angles ``q`` (6,) rad."""
+    flange = _chain_frames(arm._chain, q.tolist())[N_AXES]
+    return _as_pose_array(flange, _tcp_point(arm._chain, flange))
+
+
+def _jacobian(arm: ArmModel, q: FloatArray) -> FloatArray:
+    """Geometric Jacobian float64 (6, 6) at the TCP of checked joint angles ``q`` (6,) rad."""
+    frames = _chain_frames(arm._chain, q.tolist())
+    tx, ty, tz = _tcp_point(arm._chain, frames[N_AXES])
+    J = np.empty((6, N_AXES))
+    for i, frame in enumerate(frames[:N_AXES]):
+        zx, zy, zz = frame[2], frame[6], frame[10]
+        dx, dy, dz = tx - frame[3], ty - frame[7], tz - frame[11]
+        J[:, i] = (zy * dz - zz * dy, zz * dx - zx * dz, zx * dy - zy * dx, zx, zy, zz)
+    return J
+
+
+def _tcp_speed(arm: ArmModel, q: FloatArray, qd: FloatArray) -> float:
+    """Linear TCP speed in m/s at ``q`` (rad) for ``qd`` (rad/s), both float64 (6,).
+
+    Unchecked: for the motion core, which checks its joint state once where it is
+    set and asks for the speed in every substep.
+    """
+    frames = _chain_frames(arm._chain, q.tolist())
+    tcp = _tcp_point(arm._chain, frames[N_AXES])
+    return math.hypot(*_tcp_velocity(frames, tcp, qd.tolist()))
+
+
+def _tcp_pose_and_speed(arm: ArmModel, q: FloatArray, qd: FloatArray) -> tuple[FloatArray, float]:
+    """``T_base_tcp`` (4, 4) and the TCP speed (m/s); unchecked as :func:`_tcp_speed`."""
+    frames = _chain_frames(arm._chain, q.tolist())
+    tcp = _tcp_point(arm._chain, frames[N_AXES])
+    speed = math.hypot(*_tcp_velocity(frames, tcp, qd.tolist()))
+    return _as_pose_array(frames[N_AXES], tcp), speed
 
 
 def joint_frames(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
@@ -262,7 +378,7 @@ def forward(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
     >>> (np.round(T[:3, 3], 3) + 0.0).tolist(), (np.round(T[:3, 2], 3) + 0.0).tolist()
     ([0.96, 0.0, 1.37], [1.0, 0.0, 0.0])
     """
-    return _frames(arm, _as_q(q_rad))[N_AXES] @ _tool(arm)
+    return _forward(arm, _as_q(q_rad))
 
 
 def jacobian(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
@@ -285,7 +401,81 @@ def jacobian(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
     >>> (np.round(J[:3, 0], 3) + 0.0).tolist()
     [0.0, 0.96, 0.0]
     """
-    frames = _frames(arm, _as_q(q_rad))
+    return _jacobian(arm, _as_q(q_rad))
+
+
+def tcp_speed_m_s(arm: ArmModel, q_rad: ArrayLike, qd_rad_s: ArrayLike) -> float:
+    """Linear TCP speed in m/s for joint speeds ``qd_rad_s`` (shape (6,), rad/s) at ``q_rad``.
+
+    >>> round(tcp_speed_m_s(default_arm(), np.zeros(6), [1.0, 0, 0, 0, 0, 0]), 6)
+    0.96
+    """
+    return _tcp_speed(arm, _as_q(q_rad), _as_q(qd_rad_s, "qd_rad_s"))
+
+
+def tcp_pose_and_speed(
+    arm: ArmModel, q_rad: ArrayLike, qd_rad_s: ArrayLike
+) -> tuple[FloatArray, float]:
+    """``forward(arm, q_rad)`` and ``tcp_speed_m_s(arm, q_rad, qd_rad_s)`` from one chain.
+
+    Returns ``T_base_tcp`` float64 (4, 4), metres, and the linear TCP speed in m/s
+    (what a controller state reports together).
+
+    >>> T, speed = tcp_pose_and_speed(default_arm(), np.zeros(6), [1.0, 0, 0, 0, 0, 0])
+    >>> round(float(T[0, 3]), 6), round(speed, 6)
+    (0.96, 0.96)
+    """
+    return _tcp_pose_and_speed(arm, _as_q(q_rad), _as_q(qd_rad_s, "qd_rad_s"))
+
+
+# --------------------------------------------------------------------------- forward: reference
+#
+# The matrix chain as first written (one numpy 4x4 DH matrix per axis): the reference
+# the fast forms above are tested against.
+
+
+def _dh(a: float, alpha: float, d: float, theta: float) -> FloatArray:
+    ct, st = math.cos(theta), math.sin(theta)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def _tool(arm: ArmModel) -> FloatArray:
+    T = np.eye(4)
+    T[:3, 3] = arm.tool_offset_m
+    return T
+
+
+def _frames_reference(arm: ArmModel, q: FloatArray) -> FloatArray:
+    out = np.empty((N_AXES + 1, 4, 4))
+    out[0] = np.eye(4)
+    for i in range(N_AXES):
+        theta = q[i] + arm.dh_theta_offset_rad[i]
+        A = _dh(arm.dh_a_m[i], arm.dh_alpha_rad[i], arm.dh_d_m[i], theta)
+        out[i + 1] = out[i] @ A
+    return out
+
+
+def joint_frames_reference(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
+    """:func:`joint_frames` as a product of 4x4 DH matrices (the reference), (7, 4, 4)."""
+    return _frames_reference(arm, _as_q(q_rad))
+
+
+def forward_reference(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
+    """:func:`forward` as a product of 4x4 DH matrices (the reference), (4, 4) metres."""
+    return _frames_reference(arm, _as_q(q_rad))[N_AXES] @ _tool(arm)
+
+
+def jacobian_reference(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
+    """:func:`jacobian` from the reference frames, float64 (6, 6)."""
+    frames = _frames_reference(arm, _as_q(q_rad))
     p_tcp = (frames[N_AXES] @ _tool(arm))[:3, 3]
     z = frames[:N_AXES, :3, 2]  # (6, 3): joint axes
     d = p_tcp - frames[:N_AXES, :3, 3]  # (6, 3): joint origin to TCP
@@ -298,14 +488,10 @@ def jacobian(arm: ArmModel, q_rad: ArrayLike) -> FloatArray:
     return J
 
 
-def tcp_speed_m_s(arm: ArmModel, q_rad: ArrayLike, qd_rad_s: ArrayLike) -> float:
-    """Linear TCP speed in m/s for joint speeds ``qd_rad_s`` (shape (6,), rad/s) at ``q_rad``.
-
-    >>> round(tcp_speed_m_s(default_arm(), np.zeros(6), [1.0, 0, 0, 0, 0, 0]), 6)
-    0.96
-    """
+def tcp_speed_m_s_reference(arm: ArmModel, q_rad: ArrayLike, qd_rad_s: ArrayLike) -> float:
+    """:func:`tcp_speed_m_s` from the reference Jacobian, m/s."""
     qd = _as_q(qd_rad_s, "qd_rad_s")
-    return float(np.linalg.norm(jacobian(arm, q_rad)[:3] @ qd))
+    return float(np.linalg.norm(jacobian_reference(arm, q_rad)[:3] @ qd))
 
 
 # --------------------------------------------------------------------------- inverse

@@ -306,6 +306,9 @@ class MotionCore:
         q0 = np.asarray(self.READY_Q_RAD if q0_rad is None else q0_rad, dtype=np.float64)
         if q0.shape != (kin.N_AXES,):
             raise ValueError(f"q0_rad must have shape (6,), got {q0.shape}")
+        # Checked once here: the substeps use the kinematics' unchecked fast forms.
+        if not np.all(np.isfinite(q0)):
+            raise ValueError(f"q0_rad must be finite, got {q0}")
         self._q = q0.copy()
         self._qd = np.zeros(kin.N_AXES)
         self._vmax = np.asarray(self.arm.max_joint_speed_rad_s, dtype=np.float64)
@@ -351,12 +354,13 @@ class MotionCore:
     def _snapshot(self) -> MotionState:
         q = self._q.copy()
         qd = self._qd.copy()
+        T_base_tcp, tcp_speed = kin._tcp_pose_and_speed(self.arm, q, qd)
         return MotionState(
             t_s=self._t,
             q_rad=q,
             qd_rad_s=qd,
-            T_base_tcp=kin.forward(self.arm, q),
-            tcp_speed_m_s=kin.tcp_speed_m_s(self.arm, q, qd),
+            T_base_tcp=T_base_tcp,
+            tcp_speed_m_s=tcp_speed,
             phase=self._phase,
             mode=self._mode,
             speed_fraction=self._speed,
@@ -680,7 +684,8 @@ class MotionCore:
         self._t = t_end
 
     def _cap(self, q: FloatArray, qd: FloatArray) -> FloatArray:
-        speed = kin.tcp_speed_m_s(self.arm, q, qd)
+        # Every substep passes here: the unchecked speed (q, qd are the core's own state).
+        speed = kin._tcp_speed(self.arm, q, qd)
         cap = self.tcp_cap_m_s
         if speed > cap:
             return np.asarray(qd * (cap / speed), dtype=np.float64)
@@ -728,7 +733,7 @@ class MotionCore:
         )[0]
         # Joint speeds along the path tangent; the cap is checked where the step ends.
         u_new = min(1.0, lin.u + u_dot * dt)
-        speed = kin.tcp_speed_m_s(self.arm, lin.q_at(u_new), lin.dq_du(u_new) * u_dot)
+        speed = kin._tcp_speed(self.arm, lin.q_at(u_new), lin.dq_du(u_new) * u_dot)
         if speed > self.tcp_cap_m_s:
             u_dot *= self.tcp_cap_m_s / speed
         u = lin.u + u_dot * dt
@@ -754,7 +759,7 @@ class MotionCore:
             # Braking starts: all joints ramp down together so the TCP stays on path.
             qd0 = self._qd.copy()
             t_joint = float(np.max(np.abs(qd0) / self._vmax)) * self.config.stop_time_s
-            v_tcp = kin.tcp_speed_m_s(self.arm, self._q, qd0)
+            v_tcp = kin._tcp_speed(self.arm, self._q, qd0)
             t_dist = 2.0 * self.config.stop_distance_mm / 1000.0 / v_tcp if v_tcp > 0 else math.inf
             t_brake = min(t_joint, t_dist)
             self._brake_qd0 = qd0
