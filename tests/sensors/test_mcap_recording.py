@@ -419,3 +419,76 @@ def test_a_recorded_run_replays_to_its_recorded_results(tmp_path: Path) -> None:
     for result, back in zip(replayed, recorded, strict=True):
         for key, value in _result_fields(result).items():
             _assert_same(list(value) if isinstance(value, tuple) else value, back[key], key)
+
+
+def test_a_fused_run_of_two_cameras_replays_to_its_results(tmp_path: Path) -> None:
+    # The default cell's two cameras, fused (model method) in a lock-step run: the
+    # recording holds both cameras' frames; replayed with the second as companion,
+    # through a fresh copy of the same perception, it gives back the fused results.
+    import copy
+
+    from flexfence.evaluation.campaign import lockstep_cell_data
+    from flexfence.perception.fusion import FusedResult
+    from flexfence.runtime.lockstep import run_lockstep
+
+    config = CellConfig()
+    cell = lockstep_cell_data(config, "model", 0)
+    offline = copy.deepcopy(cell.perception)
+    steps = [
+        s
+        for s in run_lockstep(
+            load_builtin("reach"),
+            config,
+            seed=4,
+            seconds=4.0,
+            mode="combined",
+            robot_method="model",
+            background=cell.background,
+            calibration=cell.calibration,
+            perception=copy.deepcopy(cell.perception),
+        )
+        if s.result is not None
+    ]
+    path = tmp_path / "fused.mcap"
+    cameras = [f.camera_id for f in (steps[0].frame, *steps[0].frame.companions)]
+    assert cameras == ["cam0", "cam1"]
+    models = [offline.pipelines[0].camera, offline.pipelines[1].camera]
+    with McapRecorder(path, cameras=models) as rec:
+        for s in steps:
+            rec.write_frame(s.frame)
+            rec.write_result(s.result)
+    assert len(read_mcap(path).frames["cam1"]) == len(steps)
+    with McapReplaySource(path, companion_ids=("cam1",)) as source:
+        played = [source.read() for _ in steps]
+    assert sum(s.result.contact_points + len(s.result.object_points_m) for s in steps) > 0
+    for s, frame in zip(steps, played, strict=True):
+        assert _same_frame(frame, s.frame) and _same_frame(
+            frame.companions[0], s.frame.companions[0]
+        )
+        again = offline.process_frames([frame, *frame.companions], s.state)
+        assert isinstance(again, FusedResult)
+        for f in dataclasses.fields(again):
+            if f.name == "results":
+                for a, b in zip(again.results, s.result.results, strict=True):
+                    for key, value in _result_fields(a).items():
+                        _assert_same(value, _result_fields(b)[key], key)
+            else:
+                _assert_same(getattr(again, f.name), getattr(s.result, f.name), f.name)
+
+
+def test_a_capture_lacking_a_companion_is_a_data_file_error(tmp_path: Path) -> None:
+    cams = [CameraModel.from_fov(8, 6, 40.0, 30.0, cid) for cid in ("cam0", "cam1")]
+
+    def frame(cid: str, i: int) -> Frame:
+        return Frame(np.full((6, 8), 2.0, np.float32), np.zeros((6, 8), np.uint16), i, i, cid)
+
+    path = tmp_path / "gap.mcap"
+    with McapRecorder(path, cameras=cams) as rec:
+        for i in range(4):
+            rec.write_frame(frame("cam0", i))
+            if i != 1:
+                rec.write_frame(frame("cam1", i))
+    with McapReplaySource(path, companion_ids=("cam1",)) as source:
+        assert source.read().companions[0].seq == 0
+        with pytest.raises(DataFileError, match="capture 1 lacks the frames of \\['cam1'\\]"):
+            source.read()

@@ -23,7 +23,8 @@ and the true capsule separation. The figures:
 - ``overestimated``: of the frames with a visible person, those whose separation
   exceeds the true one by more than ``OVERESTIMATE_M`` (NaN counts: nothing
   was seen although the person is there);
-- ``frames_with_objects``: frames with an object region (for the empty cell).
+- ``frames_with_objects``: frames with an object region in any camera (for the empty
+  cell).
 """
 
 from __future__ import annotations
@@ -270,7 +271,9 @@ def run_scenario(
                 )
             fig = figures[method]
             fig.frames += 1
-            fig.frames_with_objects += bool(result.object_regions)
+            # Any camera's object region counts: each lowers the fused separation.
+            per_camera = result.results if isinstance(result, FusedResult) else (result,)
+            fig.frames_with_objects += any(r.object_regions for r in per_camera)
             fig.model_mismatch_frames += result.model_mismatch
             contact_flags[method][i] = result.contact
             if result.contact and min(truth_min, box_min) > FAR_M:

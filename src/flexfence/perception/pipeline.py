@@ -79,7 +79,9 @@ class PerceptionResult:
     seq, camera_id, timestamp:
         The frame's sequence number, camera and capture time (s).
     intrusion:
-        bool (H, W): filtered intrusions (Thesis 5.2.2), without the virtual base.
+        bool (H, W): filtered intrusions (Thesis 5.2.2), without the virtual base; the
+        model method keeps only those nearer than the background's per-pixel minimum
+        less the depth noise (no flicker of a static depth edge).
     regions:
         int32 (H, W): region labels after the size filter, 0 = none (Thesis 5.2.4).
     robot_region:
@@ -249,6 +251,15 @@ class PerceptionPipeline:
             np.float32
         )
         self._monitored = ~background.unusable
+        # Model method: an intrusion must be nearer than the nearest distance the empty
+        # cell ever showed at its pixel, less the noise. Elsewhere the offset filter asks
+        # more; at a static depth edge (a table's edge seen from the side) mixed pixels
+        # flicker between the two surfaces and pass the offset filter now and then.
+        minimum = np.asarray(background.minimum_m, np.float32)
+        with np.errstate(invalid="ignore"):
+            self._nearer_than_ever_m = np.where(
+                np.isfinite(minimum), minimum * np.float32(1.0 - cfg.depth_noise_fraction), np.inf
+            ).astype(np.float32)
         self._monitored_count = int(np.count_nonzero(self._monitored))
         self._monitored_px = max(self._monitored_count, 1)
         self._static_image: rm.ModelImage | None = None
@@ -361,6 +372,9 @@ class PerceptionPipeline:
         model_out: _ModelOutcome | None = None
         if model_mode:
             assert robot_q_rad is not None
+            # Invalid pixels stay intrusions (NaN compares False): dark clothes.
+            with np.errstate(invalid="ignore"):
+                intrusion = intrusion & ~(distance_m >= self._nearer_than_ever_m)
             model_out = self._model_stage(
                 distance_m, intrusion, robot_q_rad, float(robot_speed_m_s), timings
             )

@@ -331,8 +331,9 @@ class LiveRun:
         if recorder is not None:
             self.cell.camera.on_truth = self._publish_truth
             write_camera = getattr(recorder, "write_camera", None)
-            if write_camera is not None:  # the camera model goes before its first frame
-                write_camera(camera, self.clock.now())
+            if write_camera is not None:  # the camera models go before their first frames
+                for k in self.cell.camera.camera_indices:
+                    write_camera(self.cell.world.cameras[k].model, self.clock.now())
         self.runtime = Runtime(self.fence, self.cell.camera, recorder=recorder, threads=threads)
         self.started_s = self.clock.now()
         self._stopped = threading.Event()

@@ -502,6 +502,10 @@ class McapRecorder:
         """
         with self._lock:  # one camera model per camera, even from several threads
             self._write_frame(frame, camera)
+            # The other cameras' frames of the same capture, each on its own topics
+            # (their models must be known: ``cameras=`` or ``write_camera``).
+            for companion in frame.companions:
+                self._write_frame(companion, None)
 
     def _write_frame(self, frame: Frame, camera: CameraModel | None) -> None:
         cid = frame.camera_id
@@ -862,12 +866,21 @@ class McapReplaySource(FrameSource):
     """The frames of one camera of an MCAP recording, in order, read as they are needed.
 
     A peer of :class:`~flexfence.sensors.replay.ReplaySource`; reading past the end
-    is a :class:`DeviceError`, a malformed file a :class:`DataFileError`.
+    is a :class:`DeviceError`, a malformed file a :class:`DataFileError`. With
+    ``companion_ids`` each frame comes with those cameras' frames of the same capture
+    (same ``seq``) in ``Frame.companions``, as the runtime got them (fused perception);
+    a capture that lacks one of them is a :class:`DataFileError`.
     """
 
-    def __init__(self, path: str | Path, camera_id: str | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        camera_id: str | None = None,
+        companion_ids: Sequence[str] = (),
+    ) -> None:
         self.path = Path(path)
         self._camera_id = camera_id
+        self._companion_ids = tuple(companion_ids)
         self._camera: CameraModel | None = None
         self._frames: Iterator[Frame] | None = None
         self._count = 0
@@ -899,11 +912,34 @@ class McapReplaySource(FrameSource):
 
     def _iterate(self, cid: str) -> Iterator[Frame]:
         pairs = _FramePairs(self.path)
-        topics = [f"/{cid}/camera_model", f"/{cid}/distance", f"/{cid}/amplitude"]
+        ids = (cid, *self._companion_ids)
+        topics = [f"/{c}/{t}" for c in ids for t in ("camera_model", "distance", "amplitude")]
+        waiting: dict[int, dict[str, Frame]] = {}
         for topic, _schema, body in _iter_json(self.path, topics):
             frame = pairs.feed(topic, body)
-            if frame is not None:
+            if frame is None:
+                continue
+            if not self._companion_ids:
                 yield frame
+                continue
+            capture = waiting.setdefault(frame.seq, {})
+            capture[frame.camera_id] = frame
+            if len(capture) == len(ids):
+                del waiting[frame.seq]
+                # The recorder writes a capture's frames together: an older capture
+                # still incomplete never will be.
+                self._check_complete(waiting, frame.seq, ids)
+                others = tuple(capture[c] for c in self._companion_ids)
+                yield dataclasses.replace(capture[cid], companions=others)
+        self._check_complete(waiting, None, ids)
+
+    def _check_complete(
+        self, waiting: dict[int, dict[str, Frame]], before: int | None, ids: tuple[str, ...]
+    ) -> None:
+        for seq in sorted(waiting):
+            if before is None or seq < before:
+                missing = sorted(set(ids) - set(waiting[seq]))
+                raise DataFileError(f"{self.path}: capture {seq} lacks the frames of {missing}")
 
     def read(self, timeout_s: float = 1.0) -> Frame:
         self._require_connected()
