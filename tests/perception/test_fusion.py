@@ -62,8 +62,12 @@ def test_an_other_cameras_visible_point_nearer_than_the_primarys_separation_wins
     # not used: only its visible points are.
     assert fused.separation_m == pytest.approx(0.2, abs=1e-6)
     assert fused.separation_camera_id == "cam1"
-    np.testing.assert_allclose(fused.closest_object_point_m, [0.5, -0.3, 0.0], atol=1e-6)
-    np.testing.assert_allclose(fused.closest_robot_point_m, [0.5, -0.1, 0.0], atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(fused.closest_object_point_m), np.array([0.5, -0.3, 0.0]), atol=1e-6
+    )
+    np.testing.assert_allclose(
+        np.asarray(fused.closest_robot_point_m), np.array([0.5, -0.1, 0.0]), atol=1e-6
+    )
     assert fused.object_points_m.shape == (3, 3)
 
 

@@ -29,6 +29,7 @@ def test_the_default_cells_cameras_are_triggered_together_and_fused(
     steps = [s for s in run if s.frame is not None]
     assert steps
     for s in steps:
+        assert s.frame is not None
         assert [f.camera_id for f in s.frame.companions] == ["cam1"]
         assert s.frame.companions[0].timestamp == s.frame.timestamp
         assert isinstance(s.result, FusedResult)
@@ -40,7 +41,7 @@ def test_the_default_cells_cameras_are_triggered_together_and_fused(
 def test_the_thesis_method_has_the_overhead_camera_alone(reach: Scenario, cell: CellConfig) -> None:
     run = Lockstep(reach, cell, seed=2, seconds=0.5, mode="off", robot_method="thesis")
     steps = [s for s in run if s.frame is not None]
-    assert steps and all(s.frame.companions == () for s in steps)
+    assert steps and all(s.frame is not None and s.frame.companions == () for s in steps)
     assert all(not isinstance(s.result, FusedResult) for s in steps)
 
 

@@ -44,14 +44,28 @@ def calibration(cell: CellConfig, reach: Scenario) -> CalibrationRecord:
     return truth_calibration(SimWorld(reach, cell, seed=1))
 
 
+@pytest.fixture(scope="module")
+def second_camera(cell: CellConfig, reach: Scenario) -> tuple[Background, CalibrationRecord]:
+    """The default cell's second camera's background and calibration (fused perception)."""
+    calibration = truth_calibration(SimWorld(reach, cell, seed=1), 1)
+    background = acquire_background_sim(
+        reach, cell, seed=1, n_frames=20, calibration=calibration, camera_index=1
+    )
+    return background, calibration
+
+
 @pytest.fixture
 def make_run(
-    cell: CellConfig, reach: Scenario, background: Background, calibration: CalibrationRecord
+    cell: CellConfig,
+    reach: Scenario,
+    background: Background,
+    calibration: CalibrationRecord,
+    second_camera: tuple[Background, CalibrationRecord],
 ) -> Iterator[Callable[..., LiveRun]]:
     runs: list[LiveRun] = []
 
     def make(**kwargs: Any) -> LiveRun:
-        kwargs.setdefault("data", DataFiles(background, calibration))
+        kwargs.setdefault("data", DataFiles(background, calibration, others=[second_camera]))
         # The machine running the tests may be loaded: deadlines far beyond what these
         # tests are about (the deadline watchdogs are tested in lock-step).
         kwargs.setdefault("settings", RELAXED)
@@ -307,3 +321,29 @@ def test_an_external_controller_drives_the_world(
         assert gap < np.radians(1.0)
         run.stop()
         assert controller.core.state.stop_requested_s is not None
+
+
+def test_a_camera_without_its_data_files_keeps_the_robot_stopped(
+    make_run: Callable[..., LiveRun], background: Background, calibration: CalibrationRecord
+) -> None:
+    # The default cell's second camera perceives too: without its files, no perception.
+    run = make_run(data=DataFiles(background, calibration))
+    assert run.fence.perception is None
+    assert "no background" in (run.fence.supervisor.stop_reason() or "")
+    run.start()
+    stopped = _wait_for(run.exchange, "robot_state", lambda e: bool(e.value.stopped), 5.0)
+    assert stopped is not None
+
+
+def test_the_live_run_fuses_both_cameras(
+    make_run: Callable[..., LiveRun],
+) -> None:
+    from flexfence.perception.fusion import CameraFusion, FusedResult
+
+    run = make_run(mode="combined")
+    assert run.fence.perception is not None
+    assert isinstance(run.fence.perception.perception, CameraFusion)
+    run.start()
+    got = _wait_for(run.exchange, "result", lambda e: e.value.result is not None, 10.0)
+    assert got is not None and isinstance(got.value.result, FusedResult)
+    assert got.value.result.camera_ids == ("cam0", "cam1")

@@ -447,24 +447,24 @@ def test_a_fused_run_of_two_cameras_replays_to_its_results(tmp_path: Path) -> No
             calibration=cell.calibration,
             perception=copy.deepcopy(cell.perception),
         )
-        if s.result is not None
+        if s.result is not None and s.frame is not None
     ]
+    frames = [s.frame for s in steps if s.frame is not None]
     path = tmp_path / "fused.mcap"
-    cameras = [f.camera_id for f in (steps[0].frame, *steps[0].frame.companions)]
+    cameras = [f.camera_id for f in (frames[0], *frames[0].companions)]
     assert cameras == ["cam0", "cam1"]
     models = [offline.pipelines[0].camera, offline.pipelines[1].camera]
     with McapRecorder(path, cameras=models) as rec:
-        for s in steps:
-            rec.write_frame(s.frame)
+        for s, frame in zip(steps, frames, strict=True):
+            rec.write_frame(frame)
             rec.write_result(s.result)
     assert len(read_mcap(path).frames["cam1"]) == len(steps)
     with McapReplaySource(path, companion_ids=("cam1",)) as source:
         played = [source.read() for _ in steps]
     assert sum(s.result.contact_points + len(s.result.object_points_m) for s in steps) > 0
-    for s, frame in zip(steps, played, strict=True):
-        assert _same_frame(frame, s.frame) and _same_frame(
-            frame.companions[0], s.frame.companions[0]
-        )
+    for s, frame, live_frame in zip(steps, played, frames, strict=True):
+        assert _same_frame(frame, live_frame)
+        assert _same_frame(frame.companions[0], live_frame.companions[0])
         again = offline.process_frames([frame, *frame.companions], s.state)
         assert isinstance(again, FusedResult)
         for f in dataclasses.fields(again):
