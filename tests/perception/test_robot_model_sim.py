@@ -59,3 +59,19 @@ def test_working_empty_cell_shows_no_object() -> None:
     assert model.frames == 600
     assert model.frames_with_objects == 0
     assert model.false_contacts == 0 and model.model_mismatch_frames == 0
+
+
+def test_the_touch_beneath_the_wrist_is_flagged_in_time_by_the_fused_cameras() -> None:
+    # The built-in touch: the hand beneath the still wrist is hidden from the overhead
+    # camera; the default cell's second camera sees it (docs/perception.md).
+    from flexfence.config import CameraConfig, CellConfig
+    from flexfence.sim.scenario import load_builtin
+
+    touch = load_builtin("touch")
+    fused = run_scenario(touch, background_frames=100, methods=("model",))["model"]
+    assert fused.contacts == 1 and fused.contacts_flagged == 1
+    assert all(d <= 2 for d in fused.contact_delays)
+    assert fused.false_contacts == 0 and fused.model_mismatch_frames == 0
+    overhead = CellConfig(cameras=[CameraConfig()])
+    alone = run_scenario(touch, background_frames=100, methods=("model",), config=overhead)
+    assert alone["model"].contacts_flagged == 0  # what one camera above cannot see
