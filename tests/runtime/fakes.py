@@ -103,3 +103,9 @@ class RaisingPerception:
         if frame.seq >= self.from_seq:
             raise ValueError("depth image out of range (injected)")
         return self.inner.process(frame, robot_state)
+
+    def process_frames(self, frames: Any, robot_state: RobotState | None) -> Any:
+        """Fused cameras (``CameraFusion``): raises likewise from ``from_seq`` on."""
+        if frames[0].seq >= self.from_seq:
+            raise ValueError("depth image out of range (injected)")
+        return self.inner.process_frames(frames, robot_state)

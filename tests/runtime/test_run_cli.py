@@ -73,9 +73,13 @@ def test_missing_files_are_acquired_and_saved(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert out.returncode == 0, out.stderr
-    assert "background of 5 frames acquired" in out.stderr
-    assert "automated calibration: 12 poses" in out.stderr
-    assert (data / "background-cam0.npz").exists() and (data / "calibration-cam0.json").exists()
+    # Every camera of the default cell: cam0 above, cam1 in the back corner.
+    assert "background of cam0: 5 frames acquired" in out.stderr
+    assert "automated calibration of cam0: 12 poses" in out.stderr
+    assert "automated calibration of cam1:" in out.stderr
+    for cid in ("cam0", "cam1"):
+        assert (data / f"background-{cid}.npz").exists()
+        assert (data / f"calibration-{cid}.json").exists()
     assert "program reaction time" in out.stdout
 
 

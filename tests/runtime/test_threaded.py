@@ -21,7 +21,6 @@ from flexfence.geometry.calibration_file import CalibrationRecord, save_calibrat
 from flexfence.perception.background import Background, save_background
 from flexfence.runtime.components import (
     acquire_background_sim,
-    build_perception,
     truth_calibration,
 )
 from flexfence.runtime.exchange import Entry, Exchange
@@ -180,7 +179,7 @@ def test_a_stage_that_raises_stops_with_its_reason(
 ) -> None:
     run = make_run()
     assert run.fence.perception is not None
-    inner = build_perception(cell, background, calibration)
+    inner = run.fence.perception.perception  # the default cell's cameras, fused
     run.fence.perception.perception = RaisingPerception(inner, from_seq=8)
     run.start()
     injected = "perception stage raised ValueError: depth image out of range (injected)"
@@ -228,8 +227,8 @@ def test_a_background_of_another_camera_is_refused_at_start(
     assert any("background file refused" in n and "cam9" in n for n in data.notes)
     assert any("calibration loaded" in n for n in data.notes)
     data.background.check_camera(camera)
-    latest = exchange.latest("background")
-    assert latest is not None and latest.value is data.background
+    latest = exchange.latest("background")  # each camera's goes through it, the last last
+    assert latest is not None and latest.value is data.backgrounds[-1]
 
 
 class ListRecorder:
@@ -340,7 +339,7 @@ def test_the_live_run_fuses_both_cameras(
 ) -> None:
     from flexfence.perception.fusion import CameraFusion, FusedResult
 
-    run = make_run(mode="combined")
+    run = make_run()
     assert run.fence.perception is not None
     assert isinstance(run.fence.perception.perception, CameraFusion)
     run.start()

@@ -44,11 +44,13 @@ def test_warm_up_runs_copies_and_leaves_the_real_stages_untouched() -> None:
 def test_warm_up_of_the_real_pipeline_and_planner() -> None:
     config = CellConfig()
     cell = lockstep_cell_data(config, "model", 0)
-    pipeline = cell.perception
-    planner = make_planner(config, cell.calibration, "combined")
-    before = (planner.latched, getattr(pipeline, "_static_image", None) is None)
-    assert warm_up(pipeline, planner, cell.background, kinematics.default_arm()) > 0.0
-    assert (planner.latched, getattr(pipeline, "_static_image", None) is None) == before
+    fusion = cell.perception  # the default cell's two cameras, fused
+    first = fusion.pipelines[0]
+    planner = make_planner(config, cell.calibration[0], "combined")
+    before = (planner.latched, first._static_image is None)
+    assert before[1]
+    assert warm_up(fusion, planner, cell.background, kinematics.default_arm()) > 0.0
+    assert (planner.latched, first._static_image is None) == before
 
 
 class _Raising:

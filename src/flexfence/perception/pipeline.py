@@ -80,8 +80,8 @@ class PerceptionResult:
         The frame's sequence number, camera and capture time (s).
     intrusion:
         bool (H, W): filtered intrusions (Thesis 5.2.2), without the virtual base; the
-        model method keeps only those nearer than the background's per-pixel minimum
-        less the depth noise (no flicker of a static depth edge).
+        model method keeps only those nearer by the offset than the background's
+        per-pixel minimum too (no flicker of a static depth edge).
     regions:
         int32 (H, W): region labels after the size filter, 0 = none (Thesis 5.2.4).
     robot_region:
@@ -251,14 +251,15 @@ class PerceptionPipeline:
             np.float32
         )
         self._monitored = ~background.unusable
-        # Model method: an intrusion must be nearer than the nearest distance the empty
-        # cell ever showed at its pixel, less the noise. Elsewhere the offset filter asks
-        # more; at a static depth edge (a table's edge seen from the side) mixed pixels
-        # flicker between the two surfaces and pass the offset filter now and then.
+        # Model method: an intrusion must be nearer by the offset than the nearest distance
+        # the empty cell ever showed at its pixel, not only than the fused background
+        # (Thesis 5.2.2.1); the two differ by the noise, except at a static depth edge (a
+        # table's edge or leg seen from the side), whose mixed pixels flicker between the
+        # two surfaces and pass the offset filter now and then.
         minimum = np.asarray(background.minimum_m, np.float32)
         with np.errstate(invalid="ignore"):
             self._nearer_than_ever_m = np.where(
-                np.isfinite(minimum), minimum * np.float32(1.0 - cfg.depth_noise_fraction), np.inf
+                np.isfinite(minimum), minimum - np.float32(cfg.offset_mm / 1000.0), np.inf
             ).astype(np.float32)
         self._monitored_count = int(np.count_nonzero(self._monitored))
         self._monitored_px = max(self._monitored_count, 1)

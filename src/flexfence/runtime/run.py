@@ -195,10 +195,11 @@ def warm_up(
     """Run copies of ``perception`` and ``planner`` once on the background; seconds taken.
 
     ``background``: the camera's, or one per camera of a fused perception, the primary
-    first. The first call of numpy's, OpenCV's and the pipeline's code paths costs tens
-    of milliseconds once (lazy set-up, caches). Paid here, before the camera starts, it
-    is not paid by the first frame that may have to stop the robot. The copies go,
-    so the real stages start in the state they were built in.
+    first (a perception that fuses none gets the first camera's). The first call of
+    numpy's, OpenCV's and the pipeline's code paths costs tens of milliseconds once
+    (lazy set-up, caches). Paid here, before the camera starts, it is not paid by the
+    first frame that may have to stop the robot. The copies go, so the real stages
+    start in the state they were built in.
     """
     t0 = time.perf_counter()
     if perception is None:
@@ -217,7 +218,7 @@ def warm_up(
     ]
     try:
         copied = copy.deepcopy(perception)
-        if len(frames) > 1:
+        if len(frames) > 1 and hasattr(copied, "process_frames"):
             result = copied.process_frames(frames, state)
         else:
             result = copied.process(frames[0], state)
