@@ -211,3 +211,23 @@ def test_camera_fusion_needs_two_model_cameras_with_their_own_ids() -> None:
         CameraFusion([_pipeline("cam0"), _pipeline("cam0")])
     with pytest.raises(ValueError, match="robot method 'model'"):
         CameraFusion([_pipeline("cam0"), _pipeline("cam1", "thesis")])
+
+
+def test_the_other_cameras_skip_the_shadowed_separation_but_keep_points_and_contact() -> None:
+    from flexfence.perception.fusion import OTHER_CAMERA_STAGES
+    from flexfence.robot.kinematics import default_arm, forward
+    from flexfence.robot.state import RobotState
+
+    full, other = _pipeline("cam1"), _pipeline("cam1")
+    other.stages = OTHER_CAMERA_STAGES
+    q = np.zeros(6)
+    state = RobotState(t_s=0.0, q_rad=q, T_base_tcp=forward(default_arm(), q))
+    d = np.full((12, 16), 3.0, np.float32)
+    d[1:7, 1:7] = 2.0  # a box in a corner, away from the robot
+    frame = Frame(d, np.full((12, 16), 900, np.uint16), 0.0, 1, "cam1")
+    a, b = full.process(frame, state), other.process(frame, state)
+    assert len(a.object_points_m) > 0 and math.isfinite(a.separation_m)
+    np.testing.assert_array_equal(a.object_points_m, b.object_points_m)
+    assert a.contact == b.contact and a.contact_points == b.contact_points
+    assert math.isnan(b.separation_m) and b.closest_object_point_m is None
+    assert b.borderline is None and b.distance_px is None

@@ -165,7 +165,7 @@ def measure_fused(repeats: int = 3, n_frames: int = 30) -> float:
     176 x 144, ``CameraFusion.process_frames``) on frames of ``reach``."""
     from flexfence.config import CellConfig
     from flexfence.evaluation.model_quality import build_pipelines
-    from flexfence.perception.fusion import CameraFusion
+    from flexfence.perception.fusion import OTHER_CAMERA_STAGES, CameraFusion
     from flexfence.robot.kinematics import forward
     from flexfence.robot.state import RobotState
     from flexfence.sim.scenario import load_builtin
@@ -178,8 +178,10 @@ def measure_fused(repeats: int = 3, n_frames: int = 30) -> float:
     )
     fusion = pipelines["model"]
     assert isinstance(fusion, CameraFusion)
-    for p in fusion.pipelines[:1]:  # the first camera's stages as in flexfence run
-        p.stages = Stages(depiction=False, proximity=True, metric_distance=True, reachable=True)
+    # The stages as in flexfence run: the first camera's all, the others' the fusion's.
+    fusion.pipelines[0].stages = Stages()
+    for p in fusion.pipelines[1:]:
+        p.stages = OTHER_CAMERA_STAGES
     world = SimWorld(scenario, config, seed=scenario.seed)
     captures = []
     for i in range(n_frames):

@@ -40,9 +40,16 @@ from numpy.typing import NDArray
 
 from flexfence.frames import Frame
 from flexfence.geometry.capsules import Capsule, points_capsules_distance
-from flexfence.perception.pipeline import PerceptionPipeline, PerceptionResult
+from flexfence.perception.pipeline import PerceptionPipeline, PerceptionResult, Stages
 from flexfence.robot.kinematics import link_capsules
 from flexfence.robot.state import RobotState
+
+OTHER_CAMERA_STAGES = Stages(
+    proximity=False, metric_distance=False, reachable=False, separation=False
+)
+"""The stages of every camera but the first: the fusion uses their contact and visible
+points only, so their pixel distance, reachable space and shadowed separation are not
+computed."""
 
 
 @dataclass(frozen=True, eq=False)

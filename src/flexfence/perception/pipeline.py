@@ -57,12 +57,18 @@ _EMPTY_POINTS.setflags(write=False)
 
 @dataclass(frozen=True)
 class Stages:
-    """Which switchable stages run (Thesis fig. 19)."""
+    """Which switchable stages run (Thesis fig. 19).
+
+    ``separation`` (model method, beyond the thesis): the conservative separation with
+    the shadows; off, ``separation_m`` is NaN and no closest pair is given (a fused
+    camera's visible points are measured by the fusion instead).
+    """
 
     depiction: bool = False
     proximity: bool = True
     metric_distance: bool = True
     reachable: bool = True
+    separation: bool = True
 
 
 def _readonly(array: NDArray[np.generic]) -> NDArray[np.generic]:
@@ -588,25 +594,27 @@ class PerceptionPipeline:
         t3 = clock()
         timings["contact"] = (t3 - t2) * 1e3
 
-        hidden_index, hidden_depth = _hidden_behind_robot(
-            distance_m,
-            object_mask,
-            robot_mask,
-            explained.near_depth_m,
-            tolerance,
-            cfg.robot_margin_px,
-        )
-        sep = rm.separation(
-            self.camera,
-            capsules,
-            object_index,
-            distance_m,
-            self._far_m,
-            hidden_index=hidden_index,
-            hidden_depth_m=hidden_depth,
-            visible_distance_m=per_point,
-            whole_ray_index=self._border_index if _touches_border(object_mask) else None,
-        )
+        sep = rm.NO_SEPARATION
+        if self.stages.separation:
+            hidden_index, hidden_depth = _hidden_behind_robot(
+                distance_m,
+                object_mask,
+                robot_mask,
+                explained.near_depth_m,
+                tolerance,
+                cfg.robot_margin_px,
+            )
+            sep = rm.separation(
+                self.camera,
+                capsules,
+                object_index,
+                distance_m,
+                self._far_m,
+                hidden_index=hidden_index,
+                hidden_depth_m=hidden_depth,
+                visible_distance_m=per_point,
+                whole_ray_index=self._border_index if _touches_border(object_mask) else None,
+            )
         t4 = clock()
         timings["separation"] = (t4 - t3) * 1e3
 

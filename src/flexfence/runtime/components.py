@@ -30,7 +30,7 @@ from flexfence.frames import CameraModel
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.geometry.transforms import apply_transform, invert_transform
 from flexfence.perception.background import Background, BackgroundBuilder
-from flexfence.perception.fusion import CameraFusion
+from flexfence.perception.fusion import OTHER_CAMERA_STAGES, CameraFusion
 from flexfence.perception.pipeline import PerceptionPipeline, Stages
 from flexfence.perception.robot_model import capsules_in_camera, render_depth
 from flexfence.planning.planner import Planner
@@ -106,12 +106,14 @@ def build_cell_perception(
             f"{len(indices)} cameras perceive, got {len(backgrounds)} backgrounds and "
             f"{len(calibrations)} calibrations"
         )
-    # The other cameras' results are used for their contact and visible points only
-    # (fusion): their pixel distance and reachable space are not computed.
-    others = Stages(proximity=False, metric_distance=False, reachable=False)
     pipelines = [
         build_perception(
-            config, bg, cal, robot_method, camera_index=k, stages=None if j == 0 else others
+            config,
+            bg,
+            cal,
+            robot_method,
+            camera_index=k,
+            stages=None if j == 0 else OTHER_CAMERA_STAGES,
         )
         for j, (k, bg, cal) in enumerate(zip(indices, backgrounds, calibrations, strict=True))
     ]
