@@ -458,7 +458,16 @@ def test_a_fused_run_of_two_cameras_replays_to_its_results(tmp_path: Path) -> No
         for s, frame in zip(steps, frames, strict=True):
             rec.write_frame(frame)
             rec.write_result(s.result)
-    assert len(read_mcap(path).frames["cam1"]) == len(steps)
+    contents = read_mcap(path)
+    assert len(contents.frames["cam1"]) == len(steps)
+    # Each camera's result on its own topic, the fused fields apart.
+    assert [r["camera_id"] for r in contents.results[:2]] == ["cam0", "cam1"]
+    assert len(contents.results) == 2 * len(steps) and len(contents.fused) == len(steps)
+    for s, fused in zip(steps, contents.fused, strict=True):
+        assert fused["camera_ids"] == ["cam0", "cam1"]
+        _assert_same(fused["separation_m"], s.result.separation_m, "separation_m")
+        _assert_same(fused["object_points_m"], s.result.object_points_m, "object_points_m")
+        assert fused["contact"] == s.result.contact
     with McapReplaySource(path, companion_ids=("cam1",)) as source:
         played = [source.read() for _ in steps]
     assert sum(s.result.contact_points + len(s.result.object_points_m) for s in steps) > 0

@@ -148,6 +148,14 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "type": "object",
         "additionalProperties": {"anyOf": [_NUMBER, _ARRAY, {}]},
     },
+    "flexfence.FusedResult": {
+        "title": "flexfence.FusedResult",
+        "description": "The fused fields of flexfence.perception.fusion.FusedResult (every "
+        "field but the per-camera results, which go to /perception/{camera_id}) and "
+        "camera_ids",
+        "type": "object",
+        "additionalProperties": {"anyOf": [_NUMBER, _ARRAY, {}]},
+    },
     "flexfence.RobotState": {
         "title": "flexfence.RobotState",
         "description": "flexfence.robot.state.RobotState, SI units",
@@ -539,7 +547,32 @@ class McapRecorder:
 
     def write_result(self, result: Any) -> None:
         """A perception result (``/perception/{camera_id}``, every field) and its intrusion
-        mask as an image (``/perception/{camera_id}/intrusion``, mono8, 255 = intrusion)."""
+        mask as an image (``/perception/{camera_id}/intrusion``, mono8, 255 = intrusion).
+
+        A fused result (``flexfence.perception.fusion.FusedResult``) is written as each
+        camera's result on its own topics and its fused fields on ``/perception/fused``.
+        """
+        per_camera = getattr(result, "results", None)
+        if isinstance(per_camera, tuple):
+            for one in per_camera:
+                self._write_one_result(one)
+            fused = {
+                f.name: encode_value(getattr(result, f.name))
+                for f in dataclasses.fields(result)
+                if f.name != "results"
+            }
+            fused["camera_ids"] = [str(r.camera_id) for r in per_camera]
+            t = float(result.timestamp)
+            self._write(
+                "/perception/fused",
+                "flexfence.FusedResult",
+                t if math.isfinite(t) else self._last_t_s,
+                fused,
+            )
+            return
+        self._write_one_result(result)
+
+    def _write_one_result(self, result: Any) -> None:
         cid = str(getattr(result, "camera_id", "cam0"))
         t = float(result.timestamp)
         if not math.isfinite(t):
@@ -640,7 +673,8 @@ class McapContents:
     """Everything in a flexfence MCAP file, in log-time order per kind.
 
     frames: per camera id, the frames. cameras: per camera id, its model.
-    results: perception results as dicts of decoded fields (arrays as numpy).
+    results: perception results as dicts of decoded fields (arrays as numpy), every
+    camera's; fused: the fused fields of fused results, likewise.
     robot_states, commands (with their times), events, truth (dicts), labels per camera
     (int16 (N, H, W) or absent), metadata records.
     """
@@ -648,6 +682,7 @@ class McapContents:
     cameras: dict[str, CameraModel] = field(default_factory=dict)
     frames: dict[str, list[Frame]] = field(default_factory=dict)
     results: list[dict[str, Any]] = field(default_factory=list)
+    fused: list[dict[str, Any]] = field(default_factory=list)
     robot_states: list[RobotState] = field(default_factory=list)
     commands: list[tuple[float, Command]] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
@@ -770,7 +805,9 @@ def read_mcap(path: str | Path) -> McapContents:
             out.frames.setdefault(frame.camera_id, []).append(frame)
             continue
         try:
-            if topic.startswith("/perception/") and topic.count("/") == 2:
+            if topic == "/perception/fused":
+                out.fused.append(decode_value(body))
+            elif topic.startswith("/perception/") and topic.count("/") == 2:
                 out.results.append(decode_value(body))
             elif topic == "/robot/state":
                 out.robot_states.append(
