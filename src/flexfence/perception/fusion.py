@@ -39,7 +39,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flexfence.frames import Frame
-from flexfence.geometry.capsules import Capsule, points_capsules_distance
+from flexfence.geometry.capsules import Capsule
+from flexfence.perception import robot_model as rm
 from flexfence.perception.pipeline import PerceptionPipeline, PerceptionResult, Stages
 from flexfence.robot.kinematics import link_capsules
 from flexfence.robot.state import RobotState
@@ -112,26 +113,6 @@ class FusedResult:
         return getattr(self.results[0], name)
 
 
-def _closest_on_capsules(
-    point_m: NDArray[np.float64], capsules: Sequence[Capsule]
-) -> NDArray[np.float64]:
-    """float64 (3,): the point of the capsules' surfaces nearest ``point_m`` (3,), m."""
-    best, best_gap = None, math.inf
-    for c in capsules:
-        axis = c.b_m - c.a_m
-        length2 = float(axis @ axis)
-        u = 0.0 if length2 == 0.0 else min(max(float((point_m - c.a_m) @ axis) / length2, 0.0), 1.0)
-        on_axis = c.a_m + u * axis
-        towards = point_m - on_axis
-        norm = float(np.linalg.norm(towards))
-        gap = norm - c.radius_m
-        if gap < best_gap:
-            best_gap = gap
-            best = on_axis if norm == 0.0 else on_axis + towards * (c.radius_m / norm)
-    assert best is not None
-    return np.asarray(best, np.float64)
-
-
 def fuse_results(
     results: Sequence[PerceptionResult], capsules: Sequence[Capsule] | None = None
 ) -> FusedResult:
@@ -148,17 +129,19 @@ def fuse_results(
     object_point = primary.closest_object_point_m
     by: str | None = primary.camera_id if math.isfinite(separation) else None
     if capsules:
+        # The separation's own distance and closest-point code, in the robot frame.
+        stacked = rm.capsules_in_camera(capsules, np.eye(4))
         for other in results[1:]:
             points = np.asarray(other.object_points_m, np.float64).reshape(-1, 3)
             if not len(points):
                 continue
-            gaps = points_capsules_distance(points, list(capsules))
+            gaps = rm.points_capsules_distance(points, stacked)
             k = int(np.argmin(gaps))
             gap = max(float(gaps[k]), 0.0)
             if math.isnan(separation) or gap < separation:
                 separation = gap
                 object_point = points[k].copy()
-                robot_point = _closest_on_capsules(points[k], capsules)
+                robot_point = rm.closest_surface_point(points[k], stacked)
                 by = other.camera_id
     points_all = [np.asarray(r.object_points_m, np.float32).reshape(-1, 3) for r in results]
     return FusedResult(

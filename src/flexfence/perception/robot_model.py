@@ -871,9 +871,16 @@ def separation(
     _, object_point, source = best_pair
     if best <= 0.0:
         return Separation(0.0, object_point.copy(), object_point.copy(), source)
-    nearest, on_axis = _nearest_capsule(object_point, capsules)
-    robot_point = _surface_point(on_axis[0], object_point, float(capsules.radius_m[nearest]))
-    return Separation(best, robot_point, object_point.copy(), source)
+    return Separation(
+        best, closest_surface_point(object_point, capsules), object_point.copy(), source
+    )
+
+
+def closest_surface_point(point: F64, capsules: CameraCapsules) -> F64:
+    """float64 (3,): the point of the capsules' surfaces nearest ``point`` (3,), in their
+    frame; ``point`` itself when it lies inside one (the separation is 0 there)."""
+    nearest, on_axis = _nearest_capsule(point, capsules)
+    return _surface_point(on_axis[0], point, float(capsules.radius_m[nearest]))
 
 
 #: Above this many (ray, capsule) pairs, :func:`separation` first bounds them.

@@ -15,6 +15,7 @@ around one controller link, one perception and one planner, and connects them:
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from typing import Any
 
 from flexfence.clock import Clock
@@ -67,6 +68,29 @@ def check_data_files(
             calibration.check_camera(camera)
         except DataFileError as exc:
             problems["calibration"] = f"calibration refused: {exc}"
+    return problems
+
+
+def check_cameras_data_files(
+    cameras: Sequence[CameraModel],
+    backgrounds: Sequence[Background | None],
+    calibrations: Sequence[CalibrationRecord | None],
+    *,
+    calibration_required: bool,
+) -> dict[str, str]:
+    """:func:`check_data_files` for every camera perception uses, the first first: its
+    keys bare (``background``), the others' with the camera id (``background:cam1``). A
+    camera beyond the files given has none."""
+    problems: dict[str, str] = {}
+    for j, camera in enumerate(cameras):
+        found = check_data_files(
+            camera,
+            backgrounds[j] if j < len(backgrounds) else None,
+            calibrations[j] if j < len(calibrations) else None,
+            calibration_required=calibration_required,
+        )
+        suffix = "" if j == 0 else f":{camera.camera_id}"
+        problems.update({f"{key}{suffix}": why for key, why in found.items()})
     return problems
 
 

@@ -52,7 +52,7 @@ from flexfence.runtime.components import (
     perceiving_cameras,
     truth_calibration,
 )
-from flexfence.runtime.fence import Fence, check_data_files
+from flexfence.runtime.fence import Fence, check_cameras_data_files
 from flexfence.runtime.inprocess import InProcessLink
 from flexfence.runtime.settings import RuntimeSettings
 from flexfence.runtime.stages import LinkCommand
@@ -174,16 +174,12 @@ class Lockstep:
         core = self.core
         self.world.joint_source = lambda t_s: core.sync(t_s).q_rad
         self.link = InProcessLink(core, self.clock)
-        problems: dict[str, str] = {}
-        for j, k in enumerate(self.camera_indices):
-            found = check_data_files(
-                self.world.cameras[k].model,
-                backgrounds[j],
-                calibrations[j],
-                calibration_required=robot_method == "model",
-            )
-            name = self.world.cameras[k].config.id
-            problems.update({key if j == 0 else f"{key}:{name}": why for key, why in found.items()})
+        problems = check_cameras_data_files(
+            [self.world.cameras[k].model for k in self.camera_indices],
+            backgrounds,
+            calibrations,
+            calibration_required=robot_method == "model",
+        )
         if perception is None and not problems:
             perception = build_cell_perception(
                 config, [b for b in backgrounds if b is not None], calibrations, robot_method

@@ -40,7 +40,7 @@ from flexfence.runtime.components import (
     perceiving_cameras,
 )
 from flexfence.runtime.exchange import Entry, Exchange
-from flexfence.runtime.fence import Fence, check_data_files
+from flexfence.runtime.fence import Fence, check_cameras_data_files
 from flexfence.runtime.settings import RuntimeSettings
 from flexfence.runtime.simcell import SimCell
 from flexfence.runtime.threaded import SHUTDOWN, RecorderLike, Runtime
@@ -289,21 +289,14 @@ class LiveRun:
         except DeviceError:
             log.warning("controller %s:%d not reachable at start; the link retries", host, port)
         camera = self.cell.camera.camera
-        problems: dict[str, str] = {}
-        backgrounds: list[Background | None] = list(data.backgrounds)
-        calibrations: list[CalibrationRecord | None] = list(data.calibrations)
-        for j, k in enumerate(self.cell.camera.camera_indices):
-            name = config.cameras[k].id
-            if j >= len(backgrounds):  # data files for fewer cameras than perceive
-                backgrounds.append(None)
-                calibrations.append(None)
-            found = check_data_files(
-                self.cell.world.cameras[k].model,
-                backgrounds[j],
-                calibrations[j],
-                calibration_required=j > 0,
-            )
-            problems.update({key if j == 0 else f"{key}:{name}": why for key, why in found.items()})
+        indices = self.cell.camera.camera_indices
+        # More than one camera perceives only with the model method, which needs them all.
+        problems = check_cameras_data_files(
+            [self.cell.world.cameras[k].model for k in indices],
+            data.backgrounds,
+            data.calibrations,
+            calibration_required=len(indices) > 1,
+        )
         perception = None
         if not problems:
             perception = build_cell_perception(config, data.backgrounds, data.calibrations)
