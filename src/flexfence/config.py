@@ -423,12 +423,29 @@ class PlanningConfig(_Frozen):
         "250 mm plus the tool radius and some room; thesis 5.5.5 assumes the robot can always "
         "evade towards its base, this bounds that assumption).",
     )
-    reaction_time_ms: float = Field(
-        333.0,
+    reaction_time_ms: float | None = Field(
+        None,
         ge=0.0,
-        description="System reaction time T_r: camera, perception, planning, link and the "
-        "controller's 20 ms stop reaction (thesis 6.3, fig. 81; ISO/TS 15066 5.5.4.2.3). "
-        "Replace by the measured figure.",
+        description="System reaction time T_r (ISO/TS 15066 5.5.4.2.3; thesis 6.3, fig. 81 "
+        "measured 333 ms for its cell). None: this cell's own figure, the wait for the next "
+        "capture (one frame period of the first camera) + the frame's delivery (its timing "
+        "latency, default one period) + processing_allowance_ms + the controller's "
+        "robot.stop_reaction_ms: 230 ms with the defaults. Replace by the measured figure.",
+    )
+    processing_allowance_ms: float = Field(
+        10.0,
+        ge=0.0,
+        description="Perception, planning and link time from a frame's delivery to the "
+        "command on the wire, part of the derived reaction time. chosen: the 10 ms bound "
+        "the live run's program reaction time (p99) meets (docs/runtime.md).",
+    )
+    contact_latch: Literal["moving", "any"] = Field(
+        "moving",
+        description="moving: a contact with the moving robot latches a stop until an "
+        "operator reset (thesis 4.4.3), a person at or touching the stopped robot keeps it "
+        "stopped while within the protective separation and it resumes by itself once the "
+        "separation has held for clear_time_s (ISO 10218-2, automatic restart after a "
+        "protective stop); any: every contact latches (thesis 4.4.3).",
     )
     human_speed_mm_s: float = Field(
         1600.0,

@@ -13,6 +13,7 @@ from flexfence.geometry.transforms import apply_transform, invert_transform
 from flexfence.planning.evasion import EvasionPlan
 from flexfence.planning.inputs import PerceptionSnapshot
 from flexfence.planning.routine import pose_tool_down
+from flexfence.robot import kinematics
 from flexfence.robot.state import RobotState
 from flexfence.sim.camera import camera_model_from_config, look_at
 
@@ -25,12 +26,22 @@ def state_at_tcp(
     t_s: float = 0.0,
     velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> RobotState:
-    """A robot state with the TCP at ``position_m`` (tool down) moving at ``velocity_m_s``."""
+    """A robot state with the TCP at ``position_m`` (tool down) moving at ``velocity_m_s``:
+    its joints the arm's nearest solution to the upright pose, its joint velocities the
+    least-squares ones of that TCP velocity (the orientation held)."""
+    arm = kinematics.default_arm()
+    T = pose_tool_down(position_m)
+    q = kinematics.nearest_solution(arm, T, np.array([0.0, -0.5, -1.0, 0.0, 1.0, 0.0]))
+    assert q is not None, f"TCP {position_m} unreachable"
+    twist = np.concatenate([np.asarray(velocity_m_s, np.float64), np.zeros(3)])
+    qd = np.linalg.lstsq(kinematics.jacobian(arm, q), twist, rcond=None)[0]
     return RobotState(
         t_s=t_s,
-        q_rad=np.zeros(6),
-        T_base_tcp=pose_tool_down(position_m),
+        q_rad=q,
+        T_base_tcp=T,
         tcp_velocity_m_s=np.asarray(velocity_m_s, dtype=np.float64),
+        qd_rad_s=np.asarray(qd, np.float64),
+        moving=bool(np.any(np.asarray(velocity_m_s) != 0.0)),
     )
 
 

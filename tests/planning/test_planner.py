@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from flexfence.config import CellConfig, PlanningConfig
+from flexfence.planning.command import Command
+from flexfence.planning.inputs import LINKS
 from flexfence.planning.planner import Planner
 from planning.fakes import (
     FakeResult,
@@ -19,6 +21,7 @@ from planning.fakes import (
 )
 
 TCP = (1.0, 0.5, 0.8)  # 200 mm from the first default goal (0.8, 0.5, 0.8): that goal is active
+TOOL = LINKS - 1
 
 
 def make(mode: str, calibrated: bool = True, **planning: object) -> Planner:
@@ -33,13 +36,35 @@ def ring_border(planner: Planner, radius_m: float | np.ndarray = 1.8) -> np.ndar
 def person_at(
     offset_m: tuple[float, float, float], separation_m: float, t: float = 0.0
 ) -> FakeResult:
-    robot = np.array(TCP)
+    """A person ``separation_m`` from the tool (its nearest link) in the direction ``offset_m``
+    from the TCP; every other link farther than the horizon."""
+    return tool_result(TCP, offset_m, separation_m, t)
+
+
+def tool_result(
+    tcp: tuple[float, float, float],
+    offset_m: tuple[float, float, float],
+    separation_m: float,
+    t: float = 0.0,
+    **fields: object,
+) -> FakeResult:
+    robot = np.array(tcp)
+    obj = robot + np.asarray(offset_m)
+    links = np.full(LINKS, np.inf)
+    links[TOOL] = separation_m
+    robot_points = np.full((LINKS, 3), np.nan)
+    object_points = np.full((LINKS, 3), np.nan)
+    robot_points[TOOL], object_points[TOOL] = robot, obj
     return FakeResult(
         timestamp=t,
         separation_m=separation_m,
+        link_separation_m=links,
+        link_robot_point_m=robot_points,
+        link_object_point_m=object_points,
         closest_robot_point_m=robot,
-        closest_object_point_m=robot + np.asarray(offset_m),
-        object_points_m=np.array([robot + np.asarray(offset_m)], np.float32),
+        closest_object_point_m=obj,
+        object_points_m=np.array([obj], np.float32),
+        **fields,  # type: ignore[arg-type]
     )
 
 
@@ -77,44 +102,106 @@ def test_speed_mode_stops_at_5_px_and_without_the_stage() -> None:
     assert cmd.stop and "not computed" in cmd.reason
 
 
-def test_ssm_speed_keeps_the_separation() -> None:
+def _tool_speed_towards(
+    planner: Planner,
+    state_q: np.ndarray,
+    goal: np.ndarray,
+    fraction: float,
+    direction: np.ndarray,
+    mode: str = "PTP",
+) -> float:
+    """Largest speed (m/s) towards ``direction`` of any moving capsule's end point while the
+    simulated controller runs from rest at ``state_q`` to ``goal`` at ``fraction``."""
+    from flexfence.clock import SimClock
+    from flexfence.planning.link_speed import capsule_end_velocities
+    from flexfence.robot.motion import MotionConfig, MotionCore
+
+    core = MotionCore(
+        arm=planner.arm,
+        config=MotionConfig.from_robot(planner.config.robot),
+        clock=SimClock(),
+        q0_rad=state_q,
+    )
+    core.start(core.prepare_pose(goal, speed_fraction=fraction, mode=mode))  # type: ignore[arg-type]
+    fastest = 0.0
+    for _ in range(300):
+        s = core.step(0.01)
+        v = capsule_end_velocities(planner.arm, s.q_rad, s.qd_rad_s)[1:]
+        fastest = max(fastest, float(np.max(v @ direction)))
+        if s.phase == "IDLE":
+            break
+    return fastest
+
+
+@pytest.mark.parametrize("separation", [0.96, 1.0, 1.05, 1.2])
+def test_ssm_speed_keeps_every_link_within_its_allowance(separation: float) -> None:
+    """The commanded fraction, run by the simulated controller, moves no link towards the
+    person faster than S_p allows for that separation; twice it would (unless capped): the
+    bound is safe and not far from the fastest allowed (a short move may not reach its
+    cruise speed, so the bound is not tight)."""
     planner = make("ssm")
-    # Person 1.2 m away in -x, the direction of the goal: v allowed = 0.097 / 0.483 m/s
-    # (test_speed_ssm), fraction = that / 0.25 m/s (reduced speed, thesis 3.3).
-    cmd = planner.step(person_at((-1.2, 0.0, 0.0), 1.2), state_at_tcp(TCP), 0.0)
+    state = state_at_tcp(TCP)
+    direction = np.array([-1.0, 0.0, 0.0])  # the person straight ahead on the way to the goal
+    cmd = planner.step(person_at(tuple(direction * separation), separation), state, 0.0)
     assert not cmd.stop
-    assert cmd.speed_fraction == pytest.approx(0.097 / 0.483 / 0.25)
-    assert cmd.numbers["separation_m"] == 1.2
-    assert cmd.numbers["allowed_speed_m_s"] == pytest.approx(0.097 / 0.483)
+    allowed = cmd.numbers["allowed_speed_m_s"]
+    assert cmd.goal is not None
+    speed = _tool_speed_towards(planner, state.q_rad, cmd.goal, cmd.speed_fraction, direction)
+    assert speed <= allowed * 1.001 + 1e-6
+    if cmd.speed_fraction < 1.0:
+        faster = _tool_speed_towards(
+            planner, state.q_rad, cmd.goal, min(1.0, cmd.speed_fraction * 2.0), direction
+        )
+        assert faster > allowed
 
 
 def test_ssm_directional_term_in_the_planner() -> None:
     planner = make("ssm")
-    # The same person to the side: the goal direction (-x) has no component towards them.
-    cmd = planner.step(person_at((0.0, 1.2, 0.0), 1.2), state_at_tcp(TCP), 0.0)
-    assert cmd.speed_fraction == 1.0
-    # At 45 deg: cos 45 = 0.7071, the fraction is 1 / 0.7071 of the head-on one (capped at 1).
+    # The person to the side, 1.0 m: moving towards the goal (-x) brings no point of the
+    # arm much nearer, so the fraction is higher than head-on.
+    head_on = planner.step(person_at((-1.0, 0.0, 0.0), 1.0), state_at_tcp(TCP), 0.0)
+    side = make("ssm").step(person_at((0.0, 1.0, 0.0), 1.0), state_at_tcp(TCP), 0.0)
+    behind = make("ssm").step(person_at((1.0, 0.0, 0.0), 1.0), state_at_tcp(TCP), 0.0)
+    assert 0.0 < head_on.speed_fraction < side.speed_fraction <= behind.speed_fraction == 1.0
+
+
+def test_ssm_stops_only_where_even_rest_is_too_close() -> None:
     planner = make("ssm")
-    cmd = planner.step(person_at((-0.8485, 0.8485, 0.0), 1.2), state_at_tcp(TCP), 0.0)
-    assert cmd.speed_fraction == pytest.approx(
-        min(1.0, 0.097 / 0.483 / 0.25 / math.sqrt(0.5)), rel=1e-3
+    cmd = planner.step(person_at((-0.9, 0.0, 0.0), 0.9), state_at_tcp(TCP), 0.0)
+    assert cmd.stop and "below S_p" in cmd.reason and "at rest" in cmd.reason
+    # 1.0 m allows about 0.16 m/s towards the person; the robot already runs at 0.25 m/s
+    # towards them: it is slowed (the controller brakes to the new speed), not stopped.
+    planner = make("ssm")
+    state = state_at_tcp(TCP, velocity_m_s=(-0.25, 0.0, 0.0))
+    cmd = planner.step(person_at((-1.0, 0.0, 0.0), 1.0), state, 0.0)
+    assert not cmd.stop and 0.0 < cmd.speed_fraction < 1.0
+    assert cmd.numbers["speed_towards_m_s"] == pytest.approx(0.25, rel=1e-3)
+
+
+def test_ssm_fixed_base_is_no_hazard() -> None:
+    """A person next to the fixed base, far from every moving link, costs nothing."""
+    planner = make("ssm")
+    links = np.full(LINKS, np.inf)
+    links[0] = 0.3  # the base capsule
+    result = FakeResult(
+        separation_m=math.nan,
+        link_separation_m=links,
+        object_points_m=np.zeros((1, 3), np.float32),
     )
-
-
-def test_ssm_stops_when_too_close_or_too_fast() -> None:
-    planner = make("ssm")
-    cmd = planner.step(person_at((-1.0, 0.0, 0.0), 1.0), state_at_tcp(TCP), 0.0)
-    assert cmd.stop and "below S_p" in cmd.reason
-    # 1.2 m would allow 0.2 m/s; the robot already runs at 0.3 m/s towards the person.
-    planner = make("ssm")
-    state = state_at_tcp(TCP, velocity_m_s=(-0.3, 0.0, 0.0))
-    cmd = planner.step(person_at((-1.2, 0.0, 0.0), 1.2), state, 0.0)
-    assert cmd.stop
+    cmd = planner.step(result, state_at_tcp(TCP), 0.0)
+    assert cmd.stop and "no separation" in cmd.reason  # points without any separation
+    result = replace(result, separation_m=2.5)  # the moving links' separation
+    cmd = make("ssm").step(result, state_at_tcp(TCP), 0.0)
+    assert (cmd.stop, cmd.speed_fraction) == (False, 1.0)
 
 
 def test_ssm_fail_safe_inputs() -> None:
     planner = make("ssm")
-    unknown = replace(person_at((-1.2, 0.0, 0.0), 1.2), separation_m=math.nan)
+    unknown = replace(
+        person_at((-1.2, 0.0, 0.0), 1.2),
+        separation_m=math.nan,
+        link_separation_m=np.full(LINKS, np.inf),
+    )
     assert "no separation" in planner.step(unknown, state_at_tcp(TCP), 0.0).reason
     mismatch = replace(person_at((-1.2, 0.0, 0.0), 3.0), model_mismatch=True)
     assert "mismatch" in make("ssm").step(mismatch, state_at_tcp(TCP), 0.0).reason
@@ -191,14 +278,17 @@ def test_evasion_relocates_a_blocked_goal() -> None:
 def test_dynamic_margin() -> None:
     planner = make("evasion")
     p = planner.params
-    # tool 0.08 + Z_d 0.0412 + Z_r 0.001 + the full 0.25 m/s for 0.333 s + braking from it.
-    expected = 0.08 + 0.0412 + 0.001 + 0.25 * 0.333 + 0.25 * 0.3 / 2
+    # tool 0.08 + Z_d 0.0412 + Z_r 0.001 + the full 0.25 m/s for T_r + braking from it;
+    # T_r is the cell's own: 0.1 s wait + 0.1 s delivery + 0.01 s processing + 0.02 s.
+    t_r = 0.23
+    assert p.reaction_time_s == pytest.approx(t_r)
+    expected = 0.08 + 0.0412 + 0.001 + 0.25 * t_r + 0.25 * 0.3 / 2
     assert planner.safety_margin_m(state_at_tcp(TCP, velocity_m_s=(0.0, 0.2, 0.0))) == (
         pytest.approx(expected)
     )
     # Standing still does not shrink it (no stop-go cycle); moving faster grows it.
     assert planner.safety_margin_m(state_at_tcp(TCP)) == pytest.approx(expected)
-    fast = 0.08 + 0.0412 + 0.001 + 0.4 * 0.333 + 0.4 * 0.3 / 2
+    fast = 0.08 + 0.0412 + 0.001 + 0.4 * t_r + 0.4 * 0.3 / 2
     assert planner.safety_margin_m(state_at_tcp(TCP, velocity_m_s=(0.4, 0.0, 0.0))) == (
         pytest.approx(fast)
     )
@@ -213,15 +303,11 @@ def test_combined_lower_speed_wins_and_keeps_the_subgoal() -> None:
     planner = make("combined", safety_margin_mm=100.0)
     tcp = (1.2, -0.5, 0.8)
     robot = np.array(tcp)
-    # The person straight along the way to the sub-goal (towards +x... the sub-goal is at
-    # about (0.8, 0)), 1.2 m away: ssm allows less than full speed, evasion wants full.
-    result = FakeResult(
-        borderline=_blocked_ring(planner),
-        separation_m=1.2,
-        closest_robot_point_m=robot,
-        closest_object_point_m=robot + np.array([-0.4, 0.5, 0.0]) / math.hypot(0.4, 0.5) * 1.2,
-        object_points_m=np.zeros((1, 3), np.float32),
-    )
+    # The person straight along the way to the sub-goal (the sub-goal is at about
+    # (0.8, 0)), 1.0 m away: ssm allows less than full speed, evasion wants full.
+    towards = np.array([-0.4, 0.5, 0.0]) / math.hypot(0.4, 0.5)
+    result = tool_result(tcp, tuple(towards * 1.0), 1.0, borderline=_blocked_ring(planner))
+    del robot
     cmd = planner.step(result, state_at_tcp(tcp), 0.0)
     assert (cmd.stop, cmd.mode) == (False, "LINEAR")
     assert 0.0 < cmd.speed_fraction < 1.0
@@ -232,7 +318,7 @@ def test_combined_lower_speed_wins_and_keeps_the_subgoal() -> None:
 def test_combined_a_stop_always_wins() -> None:
     # ssm stops (too close) while the evasion path is free.
     planner = make("combined", safety_margin_mm=100.0)
-    result = replace(person_at((-1.0, 0.0, 0.0), 1.0), borderline=ring_border(planner))
+    result = replace(person_at((-0.9, 0.0, 0.0), 0.9), borderline=ring_border(planner))
     cmd = planner.step(result, state_at_tcp(TCP), 0.0)
     assert cmd.stop and "S_p" in cmd.reason
     # The evasion is blocked (TCP beyond the safety borderline) while ssm sees nobody.
@@ -244,11 +330,15 @@ def test_combined_a_stop_always_wins() -> None:
 # ------------------------------------------------------------------ latch
 
 
+MOVING = (-0.25, 0.0, 0.0)  # the TCP's velocity while the robot works
+
+
 def test_contact_latches_until_a_reset_with_a_clear_cell() -> None:
     planner = make("ssm", clear_time_s=0.5)
-    state = state_at_tcp(TCP)
+    state = state_at_tcp(TCP, velocity_m_s=MOVING)
     cmd = planner.step(FakeResult(contact=True), state, 0.0)
     assert cmd.stop and planner.latched and "operator reset" in cmd.reason
+    assert "moving robot" in cmd.reason
     # The contact is gone but the latch holds.
     cmd = planner.step(FakeResult(timestamp=0.1), state_at_tcp(TCP, t_s=0.1), 0.1)
     assert cmd.stop and "contact" in cmd.reason
@@ -265,11 +355,47 @@ def test_contact_latches_until_a_reset_with_a_clear_cell() -> None:
     assert not cmd.stop and cmd.speed_fraction == 1.0
 
 
+def test_touching_the_stopped_robot_holds_and_resumes_by_itself() -> None:
+    """ISO 10218-2: a person at the stopped robot keeps it stopped while within the
+    protective separation; it restarts by itself once the separation has held."""
+    planner = make("ssm", clear_time_s=0.5)
+
+    def step(result: FakeResult, t: float) -> Command:
+        return planner.step(replace(result, timestamp=t), state_at_tcp(TCP, t_s=t), t)
+
+    cmd = step(FakeResult(contact=True), 0.0)
+    assert cmd.stop and not planner.latched and "stopped robot" in cmd.reason
+    # The touch ends but the person stays within S_p at rest (0.94 m): still stopped.
+    near = person_at((-0.5, 0.0, 0.0), 0.5)
+    assert step(near, 0.1).stop
+    assert planner.latch.holding
+    # Nobody within reach: the hold ends, the speed-up waits the clear time, no reset.
+    assert step(FakeResult(), 0.2).stop
+    assert not planner.latch.holding
+    assert step(FakeResult(), 0.6).stop
+    cmd = step(FakeResult(), 0.75)
+    assert not cmd.stop and cmd.speed_fraction == 1.0
+    assert not planner.latched
+
+
+def test_thesis_latch_on_any_contact_is_a_setting() -> None:
+    planner = make("ssm", contact_latch="any")
+    cmd = planner.step(FakeResult(contact=True), state_at_tcp(TCP), 0.0)
+    assert cmd.stop and planner.latched
+
+
+def test_off_mode_latches_nothing() -> None:
+    planner = make("off", calibrated=False)
+    cmd = planner.step(FakeResult(contact=True), state_at_tcp(TCP, velocity_m_s=MOVING), 0.0)
+    assert not cmd.stop and not planner.latched
+
+
 def test_thesis_collision_flag_latches_in_thesis_mode_only() -> None:
     planner = make("speed", calibrated=False)
-    planner.step(FakeResult(robot_method="model", collision=True), state_at_tcp(TCP), 0.0)
+    moving = state_at_tcp(TCP, velocity_m_s=MOVING)
+    planner.step(FakeResult(robot_method="model", collision=True), moving, 0.0)
     assert not planner.latched
-    planner.step(FakeResult(robot_method="thesis", collision=True), state_at_tcp(TCP), 0.0)
+    planner.step(FakeResult(robot_method="thesis", collision=True), moving, 0.0)
     assert planner.latched
     assert not planner.reset_contact(FakeResult(robot_method="thesis", collision=True))
 
@@ -308,7 +434,19 @@ def test_stopping_envelope_each_cycle() -> None:
     planner = make("ssm")
     planner.step(FakeResult(), state_at_tcp(TCP, velocity_m_s=(0.25, 0.0, 0.0)), 0.0)
     assert planner.stopping_envelope is not None
-    assert planner.stopping_envelope.distance_m == pytest.approx(0.25 * 0.333 + 0.25 * 0.15)
+    assert planner.stopping_envelope.distance_m == pytest.approx(0.25 * 0.23 + 0.25 * 0.15)
+
+
+def test_reaction_time_is_the_cells_own_or_the_configured() -> None:
+    assert make("ssm").params.reaction_time_s == pytest.approx(0.23)
+    assert make("ssm", reaction_time_ms=333.0).params.reaction_time_s == pytest.approx(0.333)
+    slow_camera = CellConfig.model_validate(
+        {"cameras": [{"frame_rate_hz": 5.0}], "planning": {"mode": "ssm"}}
+    )
+    # 0.2 s wait + 0.2 s delivery (one period) + 0.01 s + 0.02 s.
+    assert Planner(slow_camera, calibration_for(slow_camera)).params.reaction_time_s == (
+        pytest.approx(0.43)
+    )
 
 
 # ------------------------------------------------------------------ impossible situations

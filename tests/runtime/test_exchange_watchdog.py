@@ -14,7 +14,7 @@ from flexfence.errors import DataFileError
 from flexfence.perception.background import Background
 from flexfence.runtime.exchange import Entry, Exchange
 from flexfence.runtime.timing import Distribution, FrameTimes, Timing
-from flexfence.runtime.watchdog import CONTACT, FaultEvent, Supervisor
+from flexfence.runtime.watchdog import FaultEvent, Supervisor
 from flexfence.sim.camera import camera_model_from_config
 
 
@@ -94,24 +94,24 @@ def test_data_files_go_through_the_exchange(tmp_path: Path, background: Backgrou
     assert ex.load_config(None, 4.0) == CellConfig()
 
 
-def test_faults_stop_clear_and_a_contact_latches() -> None:
+def test_faults_stop_and_clear_with_their_cause() -> None:
     events: list[FaultEvent] = []
     sup = Supervisor(on_event=events.append)
     assert sup.raise_fault("link", "robot link lost", 1.0)
     assert not sup.raise_fault("link", "robot link lost", 1.1)  # already in force
-    sup.raise_fault(CONTACT, "contact seen in frame 3", 1.2, latched=True)
-    assert sup.stop_reason() == "robot link lost; contact seen in frame 3"
+    sup.raise_fault("frame-age", "frame 3 is 400 ms old", 1.2)
+    assert sup.stop_reason() == "robot link lost; frame 3 is 400 ms old"
     assert sup.clear("link", 2.0)
-    assert not sup.clear(CONTACT, 2.0)  # the cause may be gone: a contact still latches
-    assert sup.stop_reason() == "contact seen in frame 3"
-    assert sup.clear(CONTACT, 3.0, operator=True)
+    assert not sup.clear("link", 2.1)  # nothing left to clear
+    assert sup.stop_reason() == "frame 3 is 400 ms old"
+    assert sup.clear("frame-age", 3.0)
     assert sup.stop_reason() is None
-    assert sup.stops_raised == 2 and sup.contacts == 1
+    assert sup.stops_raised == 2
     assert [(e.key, e.raised) for e in events] == [
         ("link", True),
-        ("contact", True),
+        ("frame-age", True),
         ("link", False),
-        ("contact", False),
+        ("frame-age", False),
     ]
 
 
@@ -144,7 +144,9 @@ class _ResettablePlanner:
         return self.resets > 1
 
 
-def test_a_contact_stop_clears_only_by_an_operator_reset_the_planner_accepts() -> None:
+def test_the_fence_resets_the_contact_latch_through_the_planner_only() -> None:
+    """One owner of the latch: the fence's reset is the planner's, the supervisor holds no
+    contact fault (a refused reset leaves the planner's stop; an accepted one ends it)."""
     from flexfence.clock import SimClock
     from flexfence.robot.motion import MotionCore
     from flexfence.runtime.fence import Fence
@@ -165,10 +167,9 @@ def test_a_contact_stop_clears_only_by_an_operator_reset_the_planner_accepts() -
         stop_reaction_s=0.02,
         problems={"background": "no background (test)"},
     )
-    fence.supervisor.raise_fault(CONTACT, "contact seen in frame 3", 0.0, latched=True)
     fence.supervisor.clear("background", 0.1)
-    assert not fence.supervisor.clear(CONTACT, 0.2)
-    assert not fence.reset_contact()  # the planner refuses: the stop stays
-    assert fence.supervisor.stop_reason() == "contact seen in frame 3"
-    assert fence.reset_contact()
     assert fence.supervisor.stop_reason() is None
+    assert not fence.reset_contact()  # the planner refuses
+    assert planner.resets == 1
+    assert fence.reset_contact()
+    assert planner.resets == 2 and fence.supervisor.stop_reason() is None

@@ -1,7 +1,8 @@
 """What the planner reads from a perception result: exactly these attributes.
 
 :class:`PerceptionView` is a structural type: the pipeline's ``PerceptionResult``
-satisfies it once it carries the fields agreed in ``shared/HELPERS.md``.
+satisfies it (``PerceptionResult`` of one camera, ``FusedResult`` of several; mypy checks
+both against it).
 :class:`PerceptionSnapshot` is the smallest thing that satisfies it (the planner
 benchmark's and the planning tests' stand-in for a result). Nothing else of a
 result is read.
@@ -16,6 +17,11 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from flexfence.robot.kinematics import CAPSULE_NAMES
+
+LINKS = len(CAPSULE_NAMES)
+"""Number of robot capsules, so of per-link separations."""
+
 
 class PerceptionView(Protocol):
     """The attributes of a ``PerceptionResult`` the planner reads.
@@ -28,7 +34,13 @@ class PerceptionView(Protocol):
     collision: the thesis collision flag (Thesis 5.3).
     distance_px: robot to nearest object in pixel rings (Thesis 5.4); NaN = no object,
         None = stage off.
-    separation_m: conservative 3-D separation robot to objects, metres; NaN = no object.
+    separation_m: conservative 3-D separation of the moving links from occupied or
+        possibly occupied space, metres; NaN = nothing.
+    link_separation_m: float64 (K,) the same per capsule (the order of
+        ``robot.kinematics.link_capsules``), exact up to the perception's horizon;
+        inf = nothing within it.
+    link_robot_point_m, link_object_point_m: float64 (K, 3) the pair attaining each
+        link's separation, robot base frame; NaN rows where it is inf.
     closest_robot_point_m, closest_object_point_m: float64 (3,) robot base frame, metres,
         or None.
     object_points_m: float32 (K, 3) visible object points, robot base frame, metres
@@ -51,6 +63,12 @@ class PerceptionView(Protocol):
     @property
     def separation_m(self) -> float: ...
     @property
+    def link_separation_m(self) -> NDArray[np.float64]: ...
+    @property
+    def link_robot_point_m(self) -> NDArray[np.float64]: ...
+    @property
+    def link_object_point_m(self) -> NDArray[np.float64]: ...
+    @property
     def closest_robot_point_m(self) -> NDArray[np.float64] | None: ...
     @property
     def closest_object_point_m(self) -> NDArray[np.float64] | None: ...
@@ -67,7 +85,7 @@ class PerceptionSnapshot:
     """Exactly the attributes of :class:`PerceptionView`, as plain fields.
 
     The defaults are an empty cell at t = 0 with the model method: no contact, no
-    object (NaN distances), no points, no borderline.
+    object (NaN distances, every link's separation inf), no points, no borderline.
     """
 
     timestamp: float = 0.0
@@ -76,6 +94,13 @@ class PerceptionSnapshot:
     collision: bool = False
     distance_px: float | None = math.nan
     separation_m: float = math.nan
+    link_separation_m: NDArray[np.float64] = field(default_factory=lambda: np.full(LINKS, np.inf))
+    link_robot_point_m: NDArray[np.float64] = field(
+        default_factory=lambda: np.full((LINKS, 3), np.nan)
+    )
+    link_object_point_m: NDArray[np.float64] = field(
+        default_factory=lambda: np.full((LINKS, 3), np.nan)
+    )
     closest_robot_point_m: NDArray[np.float64] | None = None
     closest_object_point_m: NDArray[np.float64] | None = None
     object_points_m: NDArray[np.float32] = field(

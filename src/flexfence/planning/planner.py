@@ -15,11 +15,13 @@ Modes (``config.planning.mode``):
 * ``combined`` -- the evasion path with ``ssm`` as the safety function with the
   last word (Thesis 7.1): the lower speed wins, a stop always wins.
 
-In every mode but ``off``: a contact latches a stop until :meth:`Planner.reset_contact`
-(Thesis 4.4.3); a missing result, a stale one, a missing robot state or one not at
-the frame's capture time stop the robot; slowing and stopping act on the first
-cycle that asks, speeding up waits until the demand has been higher for
-``clear_time_s`` (issue 11 item 7).
+In every mode but ``off``: a contact with the moving robot latches a stop until
+:meth:`Planner.reset_contact` (Thesis 4.4.3), a person touching the stopped robot keeps
+it stopped while within the protective separation (:mod:`flexfence.planning.latch`);
+a missing result, a stale one, a missing robot state or one not at the frame's
+capture time stop the robot; slowing and stopping act on the first cycle that asks,
+speeding up waits until the demand has been higher for ``clear_time_s``. Mode ``off``
+monitors nothing and latches nothing: it is the baseline of the figures.
 """
 
 from __future__ import annotations
@@ -37,7 +39,16 @@ from flexfence.frames import CameraModel
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.planning.command import Command
 from flexfence.planning.evasion import BorderlineProjector, EvasionPlan, plan_evasion
-from flexfence.planning.inputs import PerceptionView, seen_contact
+from flexfence.planning.inputs import PerceptionView
+from flexfence.planning.latch import ContactLatch
+from flexfence.planning.link_speed import (
+    SpeedModel,
+    cap_fraction,
+    capsule_end_velocities_many,
+    effective_fraction,
+    full_speed_joint_velocity,
+    speed_towards,
+)
 from flexfence.planning.routine import WorkRoutine
 from flexfence.planning.speed import pixel_speed_fraction
 from flexfence.planning.ssm import (
@@ -58,6 +69,30 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
 _NEEDS_CALIBRATION = frozenset({"static-zones", "ssm", "evasion", "combined"})
+
+#: Capsules of fixed parts (the base): no moving hazard (ISO/TS 15066 5.5.4.2.3).
+_FIXED = frozenset({"base"})
+_MOVING = tuple(k for k, name in enumerate(kinematics.CAPSULE_NAMES) if name not in _FIXED)
+
+
+def cell_reaction_time_s(config: CellConfig) -> float:
+    """T_r (s) of the cell (``planning.reaction_time_ms``, or derived: its description).
+
+    >>> round(cell_reaction_time_s(CellConfig()), 3)
+    0.23
+    """
+    pc = config.planning
+    if pc.reaction_time_ms is not None:
+        return pc.reaction_time_ms / 1000.0
+    camera = config.cameras[0]
+    period = 1.0 / camera.frame_rate_hz
+    latency = camera.timing.latency_s if camera.timing.latency_s is not None else period
+    return (
+        period
+        + latency
+        + pc.processing_allowance_ms / 1000.0
+        + config.robot.stop_reaction_ms / 1000.0
+    )
 
 
 @dataclass(frozen=True)
@@ -123,8 +158,9 @@ class Planner:
 
     Attributes
     ----------
+    latch: the contact latch (:class:`~flexfence.planning.latch.ContactLatch`).
     latched: a contact stop is in force until :meth:`reset_contact`.
-    latch_reason: why it latched, or why the last reset was refused.
+    latch_reason: why it latched or holds, or why the last reset was refused.
     stopping_envelope: the TCP's stopping envelope of the last cycle with a robot state.
     last_plan: the last evasion plan (for the dashboard), or None.
     routine: the work routine (its ``index`` is the active goal).
@@ -177,7 +213,7 @@ class Planner:
             cam = config.cameras[0]
             z_d = cam.noise.distance_error_fraction * cam.position_m[2]
         self.params = SsmParameters(
-            reaction_time_s=pc.reaction_time_ms / 1000.0,
+            reaction_time_s=cell_reaction_time_s(config),
             stop_time_s=motion.stop_time_s,
             stop_distance_max_m=motion.stop_distance_mm / 1000.0,
             intrusion_m=pc.intrusion_distance_mm / 1000.0,
@@ -187,16 +223,26 @@ class Planner:
             human_speed_near_m_s=pc.human_speed_near_mm_s / 1000.0,
             near_separation_m=pc.near_separation_mm / 1000.0,
         )
-        full = pc.full_speed_tcp_mm_s or config.robot.reduced_tcp_speed_mm_s
-        self.full_speed_m_s = full / 1000.0
-        self.latched = False
-        self.latch_reason = ""
+        self.speed_model = SpeedModel.from_motion(motion, pc.full_speed_tcp_mm_s)
+        self.full_speed_m_s = self.speed_model.tcp_cap_m_s
+        self.latch = ContactLatch(pc.contact_latch)
+        self._goal_q: tuple[bytes, FloatArray | None] | None = None
         self.stopping_envelope: StoppingEnvelope | None = None
         self.last_plan: EvasionPlan | None = None
         self._held: _Demand | None = None
         self._rising: tuple[float, _Demand] | None = None
 
     # ------------------------------------------------------------------ operator
+
+    @property
+    def latched(self) -> bool:
+        """A contact with the moving robot is latched until :meth:`reset_contact`."""
+        return self.latch.latched
+
+    @property
+    def latch_reason(self) -> str:
+        """Why the latch holds, or why the last reset was refused ("" when neither)."""
+        return self.latch.refusal or self.latch.reason
 
     def reset_contact(self, result: PerceptionView | None) -> bool:
         """Operator reset after inspecting the cell (Thesis 4.4.3, Machinery Directive 1.2.3).
@@ -205,18 +251,7 @@ class Planner:
         or while the result still shows a contact. Accepted resets still wait
         ``clear_time_s`` before the robot speeds up.
         """
-        if not self.latched:
-            return True
-        if result is None:
-            self.latch_reason = "reset refused: no perception result to confirm the cell is clear"
-            return False
-        if seen_contact(result):
-            self.latch_reason = "reset refused: the contact is still seen"
-            return False
-        log.info("contact latch reset by the operator")
-        self.latched = False
-        self.latch_reason = ""
-        return True
+        return self.latch.reset(result)
 
     # ------------------------------------------------------------------ cycle
 
@@ -247,14 +282,9 @@ class Planner:
             goal = self.routine.update(state.T_base_tcp[:3, 3])
             return Command(goal=goal, speed_fraction=1.0, mode="PTP", reason="planning off")
 
-        if result is not None and seen_contact(result) and not self.latched:
-            self.latched = True
-            self.latch_reason = (
-                f"contact at t={result.timestamp:.3f} s: stopped until an operator reset"
-            )
-            log.warning("%s", self.latch_reason)
-        if self.latched:
-            return self._emit(now_s, _Demand(now_s, 0.0, self.latch_reason), None, "PTP")
+        held = self.latch.update(result, state, self._separation_clear(result))
+        if held is not None:
+            return self._emit(now_s, _Demand(now_s, 0.0, held), None, "PTP")
         problem = self._input_problem(result, state, now_s)
         if problem is not None:
             return self._emit(now_s, _Demand(now_s, 0.0, problem), None, "PTP")
@@ -283,7 +313,7 @@ class Planner:
                 goal = chosen
             demands.append(demand)
         if mode in ("ssm", "combined"):
-            demands.append(self._ssm(result, state, goal, now_s))
+            demands.append(self._ssm(result, state, goal, move, now_s))
         if mode == "speed":
             px = result.distance_px
             if px is None:
@@ -455,62 +485,116 @@ class Planner:
         numbers["subgoals"] = float(len(path) - k - 1)
         return target, "LINEAR", _Demand(now_s, 1.0, plan.reason, numbers)
 
+    def _separation_clear(self, result: PerceptionView | None) -> bool:
+        """Nobody within the protective separation at rest of the moving links."""
+        if result is None or result.model_mismatch:
+            return False
+        separation = float(result.separation_m)
+        if math.isnan(separation):
+            return not len(result.object_points_m)
+        p = self.params
+        return separation >= protective_separation_m(0.0, p, p.human_speed_at(separation))
+
+    def _goal_joints(self, goal: FloatArray, q: FloatArray) -> FloatArray | None:
+        """Joint angles the controller will move to for ``goal`` (its nearest solution),
+        kept while the goal stays the same (the inverse costs a third of a millisecond)."""
+        key = np.round(goal, 9).tobytes()
+        if self._goal_q is None or self._goal_q[0] != key:
+            self._goal_q = (key, kinematics.nearest_solution(self.arm, goal, q))
+        return self._goal_q[1]
+
     def _ssm(
-        self, result: PerceptionView, state: RobotState, goal: FloatArray, now_s: float
+        self,
+        result: PerceptionView,
+        state: RobotState,
+        goal: FloatArray,
+        move: MoveMode,
+        now_s: float,
     ) -> _Demand:
+        """Speed and separation monitoring per link (ISO/TS 15066 5.5.4.2.3).
+
+        For every moving link k with separation d_k: the largest speed towards the
+        person that keeps S_p(v) <= d_k; the link's speed towards the person at a
+        fraction f is at most that of its end points in the commanded motion
+        (:mod:`flexfence.planning.link_speed`), so f is the largest fraction that
+        keeps every link within its allowance. A stop only where even a robot at
+        rest is too close (S_p(0) > d_k), or where the creep speed is too fast.
+        """
         if result.model_mismatch:
             return _Demand(now_s, 0.0, "robot model mismatch: the separation is unreliable")
         separation = float(result.separation_m)
-        if math.isnan(separation):
+        links = np.asarray(result.link_separation_m, np.float64)
+        if math.isnan(separation) and not np.isfinite(links[list(_MOVING)]).any():
             if len(result.object_points_m):
                 return _Demand(now_s, 0.0, "objects seen but no separation measured")
             return _Demand(now_s, 1.0, "no object")
         p = self.params
-        # Plain floats: a handful of 3-vectors every cycle.
-        tx, ty, tz = state.T_base_tcp[:3, 3].tolist()
-        vx, vy, vz = state.tcp_velocity_m_s.tolist()
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        robot_point, object_point = result.closest_robot_point_m, result.closest_object_point_m
-        length = 0.0
-        if robot_point is not None and object_point is not None:
-            rx, ry, rz = np.asarray(robot_point, dtype=np.float64).tolist()
-            ox, oy, oz = np.asarray(object_point, dtype=np.float64).tolist()
-            ux, uy, uz = ox - rx, oy - ry, oz - rz
-            length = math.sqrt(ux * ux + uy * uy + uz * uz)
-        if length > 1e-9:
-            ux, uy, uz = ux / length, uy / length, uz / length
-            v_now = max(0.0, vx * ux + vy * uy + vz * uz)
-            cosines = [v_now / speed] if speed > 1e-9 else []
-            gx, gy, gz = (goal[:3, 3]).tolist()
-            dx, dy, dz = gx - tx, gy - ty, gz - tz
-            d_goal = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if d_goal > 1e-9:
-                cosines.append(max(0.0, (dx * ux + dy * uy + dz * uz) / d_goal))
-            cos = max(cosines) if cosines else 1.0
-        else:  # no direction known: the worst case
-            v_now = speed
-            cos = 1.0
-        v_h = p.human_speed_at(separation)
-        v_allowed = max_robot_speed_m_s(separation, p, v_h)
-        s_p_now = protective_separation_m(v_now, p, v_h)
+        model = self.speed_model
+        q = np.asarray(state.q_rad, np.float64)
+        q_goal = self._goal_joints(goal, q)
+        if q_goal is None:
+            return _Demand(now_s, 0.0, "goal unreachable: no joint solution for the speed check")
+        full, now_v = capsule_end_velocities_many(
+            self.arm,
+            q,
+            np.stack([full_speed_joint_velocity(self.arm, q, q_goal, move, model), state.qd_rad_s]),
+        )
+        f_cap = cap_fraction(full, model)
+        robot_points = np.asarray(result.link_robot_point_m, np.float64)
+        object_points = np.asarray(result.link_object_point_m, np.float64)
+        fraction = 1.0
+        binding: tuple[int, float, float, float, float] | None = None  # k, d, allowed, S_p, v
+        for k in _MOVING:
+            d = float(links[k])
+            if not math.isfinite(d):
+                continue
+            direction: FloatArray | None = None
+            line = object_points[k] - robot_points[k]
+            length = float(np.linalg.norm(line))
+            if math.isfinite(length) and length > 1e-9:
+                direction = line / length
+            v_h = p.human_speed_at(d)
+            allowed = max_robot_speed_m_s(d, p, v_h)
+            v_now = speed_towards(now_v[k], direction)
+            name = kinematics.CAPSULE_NAMES[k]
+            if allowed < 0.0:
+                s_p = protective_separation_m(0.0, p, v_h)
+                return _Demand(
+                    now_s,
+                    0.0,
+                    f"{name} separation {d:.3f} m below S_p {s_p:.3f} m at rest",
+                    {"separation_m": separation, "link_separation_m": d, "s_p_m": s_p},
+                )
+            towards = speed_towards(full[k], direction)  # at fraction 1, before the cap
+            if towards * f_cap <= allowed:
+                f_k = 1.0
+            else:
+                f_k = allowed / towards
+                if effective_fraction(f_k, f_cap, model) * towards > allowed * (1 + 1e-9):
+                    return _Demand(
+                        now_s,
+                        0.0,
+                        f"{name} separation {d:.3f} m: even the creep speed is too fast",
+                        {"separation_m": separation, "link_separation_m": d},
+                    )
+            if binding is None or f_k < fraction:
+                s_p_now = protective_separation_m(v_now, p, v_h)
+                binding = (k, d, allowed, s_p_now, v_now)
+            fraction = min(fraction, f_k)
+        if binding is None:
+            return _Demand(now_s, 1.0, "no object")
+        k, d, allowed, s_p_now, v_now = binding
         numbers = {
             "separation_m": separation,
+            "link_separation_m": d,
             "s_p_m": s_p_now,
             "speed_towards_m_s": v_now,
-            "allowed_speed_m_s": v_allowed,
+            "allowed_speed_m_s": allowed,
         }
-        if v_allowed < v_now or v_allowed <= 0.0:
-            return _Demand(
-                now_s,
-                0.0,
-                f"separation {separation:.3f} m below S_p {s_p_now:.3f} m",
-                numbers,
-            )
-        fraction = 1.0 if cos <= 0.0 else min(1.0, v_allowed / (self.full_speed_m_s * cos))
         return _Demand(
             now_s,
             fraction,
-            f"separation {separation:.3f} m, S_p {s_p_now:.3f} m: "
-            f"{v_allowed:.3f} m/s towards the person allowed",
+            f"{kinematics.CAPSULE_NAMES[k]} separation {d:.3f} m, S_p {s_p_now:.3f} m: "
+            f"{allowed:.3f} m/s towards the person allowed",
             numbers,
         )

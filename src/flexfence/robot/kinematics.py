@@ -741,6 +741,31 @@ def singularities(arm: ArmModel, q_rad: ArrayLike, tol: float = 1e-3) -> list[st
 # --------------------------------------------------------------------------- capsules
 
 
+def capsule_axes(arm: ArmModel, q_rad: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """The capsules' axis end points at ``q_rad`` and the DH frames they come from.
+
+    Returns ``(ends, frames)``: float64 (K, 2, 3) end points in the base frame (metres,
+    the order of :data:`CAPSULE_NAMES`, as :func:`link_capsules`) and float64 (7, 4, 4)
+    :func:`joint_frames`.
+    """
+    frames = _frames(arm, _as_q(q_rad))
+    origin = frames[:, :3, 3]
+    tcp = (frames[N_AXES] @ _tool(arm))[:3, 3]
+    r_base = arm.base_radius_m
+    ends = np.empty((len(CAPSULE_NAMES), 2, 3))
+    ends[0, 0] = (0.0, 0.0, r_base)
+    ends[0, 1] = (0.0, 0.0, arm.base_height_m - r_base)
+    ends[1, 0] = (0.0, 0.0, arm.base_height_m)
+    ends[1, 1] = origin[1]
+    ends[2] = origin[1:3]
+    ends[3] = origin[3:5]
+    ends[4, 0] = origin[4]
+    ends[4, 1] = origin[6]
+    ends[5, 0] = origin[6]
+    ends[5, 1] = tcp
+    return ends, frames
+
+
 def link_capsules(arm: ArmModel, q_rad: ArrayLike) -> list[Capsule]:
     """Capsules enclosing the robot at ``q_rad``, in the base frame (metres).
 
@@ -749,30 +774,16 @@ def link_capsules(arm: ArmModel, q_rad: ArrayLike) -> list[Capsule]:
     (joint 2 to joint 3), forearm (frame 3 origin to wrist centre; the short
     elbow offset is inside the upper-arm capsule), wrist (wrist centre to
     flange) and tool (flange to TCP; a sphere when the tool offset is 0).
-    Radii are ``arm.link_radius_m``.
+    Radii are ``arm.link_radius_m``; the axes are :func:`capsule_axes`.
 
     >>> caps = link_capsules(default_arm(), np.zeros(6))
     >>> [c.name for c in caps][:3], float(caps[0].a_m[2] - caps[0].radius_m)
     (['base', 'shoulder', 'upper_arm'], 0.0)
     """
-    frames = _frames(arm, _as_q(q_rad))
-    origin = frames[:, :3, 3]
-    tcp = (frames[N_AXES] @ _tool(arm))[:3, 3]
-    r_base = arm.base_radius_m
-    base_bottom = np.array([0.0, 0.0, r_base])
-    base_top = np.array([0.0, 0.0, arm.base_height_m - r_base])
-    column_bottom = np.array([0.0, 0.0, arm.base_height_m])
-    segments = [
-        (base_bottom, base_top),
-        (column_bottom, origin[1]),
-        (origin[1], origin[2]),
-        (origin[3], origin[4]),
-        (origin[4], origin[6]),
-        (origin[6], tcp),
-    ]
+    ends, _ = capsule_axes(arm, q_rad)
     return [
-        Capsule(a.copy(), b.copy(), float(radius), name)
-        for (a, b), radius, name in zip(segments, arm.link_radius_m, CAPSULE_NAMES, strict=True)
+        Capsule(a, b, float(radius), name)
+        for (a, b), radius, name in zip(ends, arm.link_radius_m, CAPSULE_NAMES, strict=True)
     ]
 
 

@@ -42,6 +42,9 @@ class RobotState:
     T_base_tcp: TCP pose (4, 4) float64 in the robot base frame, metres.
     tcp_velocity_m_s: TCP linear velocity (3,) float64 in the base frame, m/s
         (zeros when the source reports only a speed).
+    qd_rad_s: joint velocities (6,) float64, rad/s (the robot link: by finite
+        difference of two reads; zeros when unknown). The planner takes each link's
+        own speed from them (ISO/TS 15066 5.5.4.2.3: the speed of every robot part).
     mode: movement mode of the current (or last) motion.
     stopped: a stop is in force (braking, or at rest after a stop).
     moving: any joint is moving.
@@ -52,6 +55,7 @@ class RobotState:
     q_rad: FloatArray
     T_base_tcp: FloatArray
     tcp_velocity_m_s: FloatArray = field(default_factory=lambda: np.zeros(3))
+    qd_rad_s: FloatArray = field(default_factory=lambda: np.zeros(6))
     mode: MoveMode = "PTP"
     stopped: bool = False
     moving: bool = False
@@ -66,10 +70,10 @@ class RobotState:
 def state_at(history: Sequence[RobotState], t_s: float, max_gap_s: float) -> RobotState | None:
     """The robot state at time ``t_s``, interpolated from a time-ordered history.
 
-    Joint angles and the TCP velocity are interpolated linearly between the two
-    readings around ``t_s``; the TCP position likewise, its rotation is taken from
-    the nearer reading (readings are 20 ms apart, thesis 4.5). Flags come from the
-    nearer reading, except ``stopped``, which is true if either reading is stopped
+    Joint angles, joint velocities and the TCP velocity are interpolated linearly
+    between the two readings around ``t_s``; the TCP position likewise, its rotation
+    is taken from the nearer reading (readings are 20 ms apart, thesis 4.5). Flags
+    come from the nearer reading, except ``stopped``, which is true if either reading is stopped
     (fail safe). Returns None -- the planner then stops -- when ``t_s`` lies outside
     the history or the readings around it are more than ``max_gap_s`` apart.
     A reading exactly at ``t_s`` is returned as is.
@@ -96,5 +100,6 @@ def state_at(history: Sequence[RobotState], t_s: float, max_gap_s: float) -> Rob
         q_rad=(1 - w) * before.q_rad + w * after.q_rad,
         T_base_tcp=T,
         tcp_velocity_m_s=(1 - w) * before.tcp_velocity_m_s + w * after.tcp_velocity_m_s,
+        qd_rad_s=(1 - w) * before.qd_rad_s + w * after.qd_rad_s,
         stopped=before.stopped or after.stopped,
     )

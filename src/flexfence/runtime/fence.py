@@ -39,7 +39,7 @@ from flexfence.runtime.stages import (
     StageContext,
 )
 from flexfence.runtime.timing import Timing
-from flexfence.runtime.watchdog import CONTACT, FaultEvent, Supervisor
+from flexfence.runtime.watchdog import FaultEvent, Supervisor
 
 log = logging.getLogger(__name__)
 
@@ -205,10 +205,7 @@ class Fence:
     def reset_contact(self) -> bool:
         """Operator reset after a contact (Thesis 4.4.3): True if the planner accepted it."""
         result = None if self.perception is None else self.perception.last_result
-        if not self.planner_impl.reset_contact(result):
-            return False
-        self.supervisor.clear(CONTACT, self.clock.now(), operator=True)
-        return True
+        return self.planner_impl.reset_contact(result)
 
     def status(self) -> dict[str, Any]:
         """A small status dictionary for the live line and the summary."""

@@ -76,7 +76,7 @@ class LockstepStep:
     robot_truth: the motion core's actual state at capture time.
     goals_reached: work-routine goals reached so far (the planner's count; else the
         motion core's arrivals).
-    latched: a contact stop is latched (planner or supervisor).
+    latched: a contact stop is latched (the planner's contact latch).
     processing_ms: wall time of perception + planner on this frame (informative only).
     stop_reason: the supervisor's reasons in force after this frame, or None.
     """
@@ -102,6 +102,7 @@ def core_state(arm: kinematics.ArmModel, s: MotionState) -> RobotState:
         q_rad=s.q_rad,
         T_base_tcp=s.T_base_tcp,
         tcp_velocity_m_s=np.asarray(velocity, dtype=np.float64),
+        qd_rad_s=np.asarray(s.qd_rad_s, dtype=np.float64).copy(),
         mode=s.mode,
         stopped=s.stop_requested_s is not None,
         moving=s.moving,
@@ -227,9 +228,7 @@ class Lockstep:
         return self.goals.update() if self.goals.known else self.arrivals
 
     def _latched(self) -> bool:
-        return bool(getattr(self.planner, "latched", False)) or self.fence.supervisor.active(
-            "contact"
-        )
+        return bool(self.planner.latched)
 
     def _step(self, p: _Pending) -> LockstepStep:
         return LockstepStep(

@@ -43,7 +43,7 @@ from flexfence.runtime.control_loop import CommandLike, ControlLoop, RobotLink
 from flexfence.runtime.exchange import Exchange
 from flexfence.runtime.settings import RuntimeSettings
 from flexfence.runtime.timing import FrameTimes, Timing
-from flexfence.runtime.watchdog import CONTACT, Supervisor
+from flexfence.runtime.watchdog import Supervisor
 
 log = logging.getLogger(__name__)
 
@@ -222,8 +222,9 @@ class PerceptionStage(Stage[FramePacket, ResultPacket]):
     """Perception of one frame with the robot state at its capture time (Thesis 4.3).
 
     Before processing it checks the frame (age, invalid pixels); after, the result
-    (robot-model mismatch, contact). Each finding is a fault that clears with the
-    next frame that does not show it, except a contact (operator reset).
+    (robot-model mismatch). Each finding is a fault that clears with the next frame
+    that does not show it. A seen contact is the planner's to judge (its contact
+    latch, :mod:`flexfence.planning.latch`), not a fault of the perception.
     """
 
     name = "perception"
@@ -288,9 +289,6 @@ class PerceptionStage(Stage[FramePacket, ResultPacket]):
             else None,
             now,
         )
-        contact = bool(getattr(result, "contact", getattr(result, "collision", False)))
-        if contact:
-            sup.raise_fault(CONTACT, f"contact seen in frame {frame.seq}", now, latched=True)
         packet = ResultPacket(result, state, item.times)
         ctx.exchange.publish("result", packet, now)
         return packet
@@ -331,8 +329,8 @@ class PlannerStage(Stage[ResultPacket, LinkCommand]):
 class RobotLinkStage:
     """The robot link around a :class:`ControlLoop` (Thesis 4.5, fig. 34).
 
-    Converts each controller read into a :class:`RobotState` (TCP velocity by finite
-    difference of the last two reads), keeps ``settings.history_s`` of them,
+    Converts each controller read into a :class:`RobotState` (TCP and joint velocities by
+    finite difference of the last two reads), keeps ``settings.history_s`` of them,
     publishes ``robot_state``, reports link loss and recovery to the supervisor, and
     records the program and system reaction time of every acknowledged command.
     ``on_cycle`` hooks (the frame watchdog) run after every poll.
@@ -365,16 +363,19 @@ class RobotLinkStage:
     def _on_state(self, cs: ControllerState) -> None:
         with self._lock:
             velocity = np.zeros(3)
+            qd = np.zeros(6)
             if self._history:
                 prev = self._history[-1]
                 dt = cs.t_s - prev.t_s
                 if dt > 0:
                     velocity = (cs.T_base_tcp[:3, 3] - prev.T_base_tcp[:3, 3]) / dt
+                    qd = (np.asarray(cs.q_rad, np.float64) - prev.q_rad) / dt
             state = RobotState(
                 t_s=cs.t_s,
                 q_rad=cs.q_rad,
                 T_base_tcp=cs.T_base_tcp,
                 tcp_velocity_m_s=velocity,
+                qd_rad_s=qd,
                 mode=cs.mode,
                 stopped=cs.stopped,
                 moving=cs.moving,

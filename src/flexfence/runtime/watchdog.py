@@ -5,9 +5,9 @@ The :class:`Supervisor` holds the faults in force, each under a key (``frame``,
 command the planner makes is replaced by a stop carrying the reasons, and the
 robot link's own cycle sends that stop even when no frame comes at all. A fault
 clears itself when its cause is gone (the stage that raised runs cleanly again,
-the link is back, a fresh frame arrives); a **contact** latches and clears only
-by an operator reset. Raising and clearing are logged and published to the
-exchange as ``event`` s.
+the link is back, a fresh frame arrives). A seen contact is not a fault here: the
+planner's contact latch (:mod:`flexfence.planning.latch`) owns it. Raising and
+clearing are logged and published to the exchange as ``event`` s.
 
 >>> sup = Supervisor()
 >>> sup.raise_fault("link", "robot link lost", t_s=1.0)
@@ -29,18 +29,14 @@ from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
 
-CONTACT = "contact"
-"""Key of the latched contact fault (needs an operator reset)."""
-
 
 @dataclass(frozen=True)
 class Fault:
-    """A fault in force: key, reason in words, since when (s), latched until reset."""
+    """A fault in force: key, reason in words, since when (s)."""
 
     key: str
     reason: str
     since_s: float
-    latched: bool = False
 
 
 @dataclass(frozen=True)
@@ -66,7 +62,6 @@ class Supervisor:
         self._faults: dict[str, Fault] = {}
         self.on_event = on_event
         self.stops_raised = 0
-        self.contacts = 0
         self.history: list[FaultEvent] = []
 
     def raise_fault(
@@ -75,7 +70,6 @@ class Supervisor:
         reason: str,
         t_s: float,
         *,
-        latched: bool = False,
         level: int = logging.WARNING,
     ) -> bool:
         """Put fault ``key`` in force (or update its reason); True if it was not in force.
@@ -84,12 +78,10 @@ class Supervisor:
             old = self._faults.get(key)
             if old is not None and old.reason == reason:
                 return False
-            self._faults[key] = Fault(key, reason, t_s if old is None else old.since_s, latched)
+            self._faults[key] = Fault(key, reason, t_s if old is None else old.since_s)
             new = old is None
             if new:
                 self.stops_raised += 1
-                if key == CONTACT:
-                    self.contacts += 1
             event = FaultEvent(key, reason, t_s, True)
             if new:
                 self.history.append(event)
@@ -99,12 +91,11 @@ class Supervisor:
             self.on_event(event)
         return new
 
-    def clear(self, key: str, t_s: float, *, operator: bool = False) -> bool:
-        """Clear fault ``key`` if its cause is gone; a latched one only with ``operator``.
-        Returns True if a fault was cleared."""
+    def clear(self, key: str, t_s: float) -> bool:
+        """Clear fault ``key`` (its cause is gone). Returns True if a fault was cleared."""
         with self._lock:
             fault = self._faults.get(key)
-            if fault is None or (fault.latched and not operator):
+            if fault is None:
                 return False
             del self._faults[key]
             event = FaultEvent(key, fault.reason, t_s, False)
