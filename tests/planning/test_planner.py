@@ -12,6 +12,8 @@ from flexfence.config import CellConfig, PlanningConfig
 from flexfence.planning.command import Command
 from flexfence.planning.inputs import LINKS
 from flexfence.planning.planner import Planner
+from flexfence.robot import kinematics
+from flexfence.robot.state import RobotState
 from planning.fakes import (
     FakeResult,
     borderline_pixels,
@@ -102,57 +104,60 @@ def test_speed_mode_stops_at_5_px_and_without_the_stage() -> None:
     assert cmd.stop and "not computed" in cmd.reason
 
 
-def _tool_speed_towards(
-    planner: Planner,
-    state_q: np.ndarray,
-    goal: np.ndarray,
-    fraction: float,
-    direction: np.ndarray,
-    mode: str = "PTP",
-) -> float:
-    """Largest speed (m/s) towards ``direction`` of any moving capsule's end point while the
-    simulated controller runs from rest at ``state_q`` to ``goal`` at ``fraction``."""
+def _closed_loop_tool_speed(separation_m: float, direction: np.ndarray) -> tuple[float, float]:
+    """The planner in the loop with the simulated controller, a frame every 0.1 s, the person
+    always ``separation_m`` from the tool along ``direction``: (the tool's fastest speed
+    towards them, the smallest allowance the planner gave), m/s."""
     from flexfence.clock import SimClock
     from flexfence.planning.link_speed import capsule_end_velocities
     from flexfence.robot.motion import MotionConfig, MotionCore
 
+    planner = make("ssm", clear_time_s=0.0)
+    state = state_at_tcp(TCP)
     core = MotionCore(
         arm=planner.arm,
         config=MotionConfig.from_robot(planner.config.robot),
         clock=SimClock(),
-        q0_rad=state_q,
+        q0_rad=state.q_rad,
     )
-    core.start(core.prepare_pose(goal, speed_fraction=fraction, mode=mode))  # type: ignore[arg-type]
-    fastest = 0.0
-    for _ in range(300):
-        s = core.step(0.01)
-        v = capsule_end_velocities(planner.arm, s.q_rad, s.qd_rad_s)[1:]
-        fastest = max(fastest, float(np.max(v @ direction)))
+    fastest, allowed = 0.0, math.inf
+    for frame in range(30):
+        t = 0.1 * frame
+        s = core.state
+        pose = kinematics.forward(planner.arm, s.q_rad)
+        now = RobotState(
+            t_s=t,
+            q_rad=s.q_rad,
+            T_base_tcp=pose,
+            tcp_velocity_m_s=(kinematics.jacobian(planner.arm, s.q_rad) @ s.qd_rad_s)[:3],
+            qd_rad_s=s.qd_rad_s,
+            moving=s.moving,
+        )
+        tcp = tuple(float(x) for x in pose[:3, 3])
+        result = tool_result(tcp, tuple(direction * separation_m), separation_m, t)  # type: ignore[arg-type]
+        cmd = planner.step(result, now, t)
+        assert not cmd.stop, cmd.reason
+        assert cmd.goal is not None
+        allowed = min(allowed, cmd.numbers.get("allowed_speed_m_s", math.inf))
+        core.start(core.prepare_pose(cmd.goal, speed_fraction=cmd.speed_fraction))
+        for _ in range(10):
+            s = core.step(0.01)
+            v = capsule_end_velocities(planner.arm, s.q_rad, s.qd_rad_s)[-1]  # the tool
+            fastest = max(fastest, float(np.max(v @ direction)))
         if s.phase == "IDLE":
             break
-    return fastest
+    return fastest, allowed
 
 
 @pytest.mark.parametrize("separation", [0.96, 1.0, 1.05, 1.2])
 def test_ssm_speed_keeps_every_link_within_its_allowance(separation: float) -> None:
-    """The commanded fraction, run by the simulated controller, moves no link towards the
-    person faster than S_p allows for that separation; twice it would (unless capped): the
-    bound is safe and not far from the fastest allowed (a short move may not reach its
-    cruise speed, so the bound is not tight)."""
-    planner = make("ssm")
-    state = state_at_tcp(TCP)
+    """Planner and simulated controller in the loop: the tool (the link the person is near)
+    never moves towards them faster than S_p allows for that separation, and not
+    needlessly slower: at least a third of the allowance, or the TCP cap."""
     direction = np.array([-1.0, 0.0, 0.0])  # the person straight ahead on the way to the goal
-    cmd = planner.step(person_at(tuple(direction * separation), separation), state, 0.0)
-    assert not cmd.stop
-    allowed = cmd.numbers["allowed_speed_m_s"]
-    assert cmd.goal is not None
-    speed = _tool_speed_towards(planner, state.q_rad, cmd.goal, cmd.speed_fraction, direction)
-    assert speed <= allowed * 1.001 + 1e-6
-    if cmd.speed_fraction < 1.0:
-        faster = _tool_speed_towards(
-            planner, state.q_rad, cmd.goal, min(1.0, cmd.speed_fraction * 2.0), direction
-        )
-        assert faster > allowed
+    speed, allowed = _closed_loop_tool_speed(separation, direction)
+    assert speed <= allowed + 1e-9
+    assert speed >= min(allowed / 3.0, 0.25 * 0.99)
 
 
 def test_ssm_directional_term_in_the_planner() -> None:

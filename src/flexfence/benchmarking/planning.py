@@ -1,11 +1,12 @@
-"""Speed of one planner cycle (issue 11: ``planner_ms`` median at most 0.2 ms).
+"""Speed of one planner cycle (``planner_ms``, median; its limit is 0.2 ms).
 
 The cycle measured is the most expensive one of the default ``combined`` mode:
 the thesis camera (176 x 144), the configured camera pose as the calibration, a
 reachable-space borderline computed by :class:`flexfence.perception.reachable.ReachableSpace`
 around an object that stands between the TCP and its goal (so an evasion path
-with sub-goals is planned), and a person 1.5 m away for the separation
-monitoring. ``planner_idle_ms`` is the same cycle with an empty cell.
+with sub-goals is planned), and a person about 1.5 m from every link for the
+separation monitoring (each link's speed is checked). ``planner_idle_ms`` is the
+same cycle with an empty cell.
 """
 
 from __future__ import annotations
@@ -26,8 +27,15 @@ def scene() -> tuple[object, PerceptionSnapshot, PerceptionSnapshot, object]:
     from flexfence.geometry.calibration_file import CalibrationRecord
     from flexfence.geometry.transforms import apply_transform, invert_transform
     from flexfence.perception.reachable import ReachableSpace
+    from flexfence.perception.robot_model import (
+        CameraCapsules,
+        capsules_in_camera,
+        closest_surface_point,
+        points_capsule_distances,
+    )
     from flexfence.planning.planner import Planner
     from flexfence.planning.routine import pose_tool_down
+    from flexfence.robot import kinematics
     from flexfence.robot.state import RobotState
     from flexfence.sim.camera import camera_model_from_config, look_at
 
@@ -54,6 +62,7 @@ def scene() -> tuple[object, PerceptionSnapshot, PerceptionSnapshot, object]:
         created_s=0.0,
     )
     planner = Planner(config, calibration)
+    arm = planner.arm
 
     def pixel(p: tuple[float, float, float]) -> tuple[int, int]:
         rc = camera.project(apply_transform(T_camera_robot, np.array([p])))[0]
@@ -69,8 +78,26 @@ def scene() -> tuple[object, PerceptionSnapshot, PerceptionSnapshot, object]:
     obstacles |= (rows - centre[0]) ** 2 + (cols - centre[1]) ** 2 <= 8**2
     tcp = np.array([1.2, -0.5, 0.8])
     person = np.array([1.0, 0.0, 1.0])
+    q = kinematics.nearest_solution(arm, pose_tool_down(tcp), np.array([0, -0.5, -1, 0, 1, 0.0]))
+    assert q is not None
+    # Every link near the person: the speed check runs for each of them.
+    caps = capsules_in_camera(kinematics.link_capsules(arm, q), np.eye(4))
+    gaps = points_capsule_distances(person[None, :], caps)[0] + 1.0  # a person 1 m farther
+    links = np.asarray(gaps, np.float64)
+    robot_points = np.array(
+        [
+            closest_surface_point(
+                person,
+                CameraCapsules(caps.a_m[k : k + 1], caps.b_m[k : k + 1], caps.radius_m[k : k + 1]),
+            )
+            for k in range(caps.count)
+        ]
+    )
     busy = PerceptionSnapshot(
-        separation_m=1.5,
+        separation_m=float(links[1:].min()),
+        link_separation_m=links,
+        link_robot_point_m=robot_points,
+        link_object_point_m=np.repeat(person[None, :], 6, axis=0),
         closest_robot_point_m=tcp,
         closest_object_point_m=person,
         object_points_m=np.repeat(person[None, :], 300, axis=0).astype(np.float32),
@@ -79,9 +106,10 @@ def scene() -> tuple[object, PerceptionSnapshot, PerceptionSnapshot, object]:
     empty = PerceptionSnapshot(borderline=reachable.borderline(np.zeros(camera.shape, bool)))
     state = RobotState(
         t_s=0.0,
-        q_rad=np.zeros(6),
+        q_rad=q,
         T_base_tcp=pose_tool_down(tcp),
         tcp_velocity_m_s=np.array([0.0, 0.1, 0.0]),
+        moving=True,
     )
     return planner, busy, empty, state
 

@@ -11,13 +11,16 @@ its two end points' (:func:`capsule_end_velocities`).
 
 What a speed fraction does is the controller's business; the planner models it
 as the simulated controller does (:mod:`flexfence.robot.motion`):
-:class:`SpeedModel`. At fraction ``f`` every joint of a PTP move runs its
-synchronised profile (Thesis eq. 1) at ``f`` times the full speeds, a LINEAR
-move runs at ``f`` times the maximum TCP speed; the TCP cap (250 mm/s in the
-reduced-speed mode, Thesis 3.3) slows all joints alike, and below the creep
-fraction the robot still creeps (Thesis 4.5). Every point's speed at ``f`` is
-then at most ``min(max(f, creep), f_cap)`` times its speed at fraction 1
-without the cap, where ``f_cap`` is the fraction at which the TCP reaches the cap.
+:class:`SpeedModel`. At fraction ``f`` no joint of a PTP move runs faster than
+``f`` times its synchronised speed limit (Thesis eq. 1), a LINEAR move runs at
+``f`` times the maximum TCP speed; the TCP cap (250 mm/s in the reduced-speed
+mode, Thesis 3.3) only slows the robot further, and below the creep fraction
+it still creeps (Thesis 4.5). The joints of a short PTP move do not keep their
+speeds in proportion (each runs its own profile), so a point's speed towards a
+direction is bounded joint by joint: ``max(f, creep)`` times the sum over the
+joints of ``|joint speed limit| x |that joint's share of the point's velocity
+along the direction|`` (:func:`speed_bound_towards`), which holds whatever the
+joints' speeds are within their limits.
 """
 
 from __future__ import annotations
@@ -34,6 +37,10 @@ from flexfence.robot.state import MoveMode
 
 FloatArray = NDArray[np.float64]
 
+#: The longest integration step of the controller's trackers (its substep is 2 ms; a
+#: bound for a longer step holds for shorter ones).
+_TRACKER_STEP_S = 0.01
+
 #: Capsule index of the TCP end: the tool capsule's second end point.
 _TOOL = len(kinematics.CAPSULE_NAMES) - 1
 
@@ -48,38 +55,73 @@ def capsule_ends(arm: kinematics.ArmModel, q_rad: FloatArray) -> FloatArray:
 #: shoulder after joint 1, the upper arm after 2, the forearm after 3 (its wrist end after
 #: 4 too), the wrist after 5 (its flange end after 6: on axis 6 either way), the tool after 6.
 _JOINTS_BEFORE = np.array([(0, 0), (0, 1), (1, 2), (3, 4), (4, 6), (6, 6)], np.intp)
+_BEFORE = (np.arange(kinematics.N_AXES)[None, None, :] < _JOINTS_BEFORE[:, :, None])[
+    ..., None
+].astype(np.float64)  # (K, 2, 6, 1)
 
 
-def capsule_end_velocities_many(
-    arm: kinematics.ArmModel, q_rad: FloatArray, qd_rad_s: FloatArray
-) -> FloatArray:
-    """float64 (N, K, 2, 3): :func:`capsule_end_velocities` for N joint velocities (N, 6)
-    at one pose (the frames are computed once).
+def joint_contributions(arm: kinematics.ArmModel, q_rad: FloatArray) -> FloatArray:
+    """float64 (K, 2, 6, 3): velocity (m/s) of each capsule end per rad/s of each joint.
 
-    With ``w_j = qd_j z_j`` the sum over the first n joints is ``W_n x p - C_n``, where
-    ``W_n`` sums ``w_j`` and ``C_n`` sums ``w_j x o_j``: two running sums over the
-    joints, then one cross product per end point.
+    ``z_j x (p - o_j)`` for the joints before the end point (zero for the others);
+    an end point on a later joint's axis gets nothing from it either way.
     """
-    qd = np.asarray(qd_rad_s, np.float64)
-    ends, frames = kinematics.capsule_axes(arm, q_rad)
-    z = frames[:6, :3, 2]  # (6, 3) joint axes
-    o = frames[:6, :3, 3]  # (6, 3) points on them
-    zo = np.empty((6, 3))  # z_j x o_j
-    zo[:, 0] = z[:, 1] * o[:, 2] - z[:, 2] * o[:, 1]
-    zo[:, 1] = z[:, 2] * o[:, 0] - z[:, 0] * o[:, 2]
-    zo[:, 2] = z[:, 0] * o[:, 1] - z[:, 1] * o[:, 0]
-    w = qd[:, :, None] * z[None, :, :]  # (N, 6, 3)
-    c = qd[:, :, None] * zo[None, :, :]
-    zeros = np.zeros((qd.shape[0], 1, 3))
-    W = np.concatenate([zeros, np.cumsum(w, axis=1)], axis=1)[:, _JOINTS_BEFORE]  # N,K,2,3
-    C = np.concatenate([zeros, np.cumsum(c, axis=1)], axis=1)[:, _JOINTS_BEFORE]
-    p = ends[None]  # (1, K, 2, 3)
-    out = np.empty(W.shape)
-    out[..., 0] = W[..., 1] * p[..., 2] - W[..., 2] * p[..., 1]
-    out[..., 1] = W[..., 2] * p[..., 0] - W[..., 0] * p[..., 2]
-    out[..., 2] = W[..., 0] * p[..., 1] - W[..., 1] * p[..., 0]
-    out -= C
+    ends, axes = kinematics.capsule_axes(arm, q_rad)
+    z = axes[:, 0]  # (6, 3) joint axes
+    r = ends[:, :, None, :] - axes[None, None, :, 1]  # (K, 2, 6, 3)
+    out = np.empty(r.shape)
+    out[..., 0] = z[:, 1] * r[..., 2] - z[:, 2] * r[..., 1]
+    out[..., 1] = z[:, 2] * r[..., 0] - z[:, 0] * r[..., 2]
+    out[..., 2] = z[:, 0] * r[..., 1] - z[:, 1] * r[..., 0]
+    out *= _BEFORE
     return out
+
+
+def velocities(contributions: FloatArray, qd_rad_s: FloatArray) -> FloatArray:
+    """float64 (K, 2, 3): the capsule ends' velocities (m/s) for joint velocities (6,) rad/s."""
+    return np.einsum("kejc,j->kec", contributions, np.asarray(qd_rad_s, np.float64))
+
+
+def shares_towards(
+    contributions: FloatArray, direction: FloatArray | None, signs: FloatArray | None = None
+) -> FloatArray:
+    """float64 (K, 2, 6): what each joint adds, per rad/s, to each capsule end's speed
+    along the unit ``direction`` (3,), or one direction per capsule (K, 3), at worst
+    (:func:`speed_bound_towards`); with no direction, the shares' lengths."""
+    if direction is None:
+        return np.asarray(np.sqrt((contributions * contributions).sum(axis=-1)), np.float64)
+    u = np.asarray(direction, np.float64)
+    if u.ndim == 1:
+        along = contributions @ u  # (K, 2, 6)
+    else:
+        along = np.einsum("kejc,kc->kej", contributions, u)
+    if signs is None:
+        return np.asarray(np.abs(along), np.float64)
+    sense = np.asarray(signs, np.float64)
+    return np.asarray(
+        np.where(sense == 0.0, np.abs(along), np.maximum(along * sense, 0.0)), np.float64
+    )
+
+
+def speed_bound_towards(
+    contributions: FloatArray,
+    joint_speed_rad_s: FloatArray,
+    direction: FloatArray | None,
+    signs: FloatArray | None = None,
+) -> FloatArray:
+    """float64 (K,): bound (m/s) of each capsule's speed along the unit ``direction`` (3,)
+    while every joint j moves at most ``|joint_speed_rad_s[j]|`` (module docstring).
+
+    ``signs`` (6,): the direction each joint moves in (+1, -1), 0 where it may move
+    either way. A joint known to move one way adds its share only where that share
+    points along ``direction`` (at its limit; where it points away, the worst case is
+    the joint standing); a joint of unknown sense adds ``|share|``. The result is the
+    largest over the capsule's two ends. With no direction (None), the sum of the
+    shares' lengths: a bound of the full speed.
+    """
+    speed = np.abs(np.asarray(joint_speed_rad_s, np.float64))
+    share = shares_towards(contributions, direction, signs)
+    return np.asarray((share @ speed).max(axis=1), np.float64)
 
 
 def capsule_end_velocities(
@@ -98,8 +140,7 @@ def capsule_end_velocities(
     >>> bool(np.allclose(v[0], 0.0)), v.shape     # the fixed base does not move
     (True, (6, 2, 3))
     """
-    qd = np.asarray(qd_rad_s, np.float64).reshape(1, kinematics.N_AXES)
-    return capsule_end_velocities_many(arm, q_rad, qd)[0]
+    return velocities(joint_contributions(arm, q_rad), qd_rad_s)
 
 
 def capsule_end_velocities_reference(
@@ -150,48 +191,60 @@ class SpeedModel:
         )
 
 
-def full_speed_joint_velocity(
+def joint_speed_limits(
     arm: kinematics.ArmModel,
     q_rad: FloatArray,
     q_goal_rad: FloatArray,
     mode: MoveMode,
+    fraction: float,
     model: SpeedModel,
+    q_start_rad: FloatArray | None = None,
+    contributions: FloatArray | None = None,
 ) -> FloatArray:
-    """float64 (6,) rad/s: joint velocity of the move to ``q_goal_rad`` at fraction 1, no cap.
+    """float64 (6,) rad/s: the most each joint moves at asked ``fraction`` towards the goal.
 
-    PTP: each joint's synchronised cruise speed (Thesis eq. 1, :func:`ptp_limits`)
-    towards its goal. LINEAR: the joint direction to the goal scaled so that the
-    TCP runs at ``model.linear_full_m_s`` (the straight line's tangent at the
-    start is the first-order joint step towards the goal). Zeros at the goal.
+    ``contributions``: :func:`joint_contributions` at ``q_rad``, when already computed.
+
+    PTP: each joint's synchronised speed limit (Thesis eq. 1, :func:`ptp_limits`) at
+    the fraction the controller really runs (at least the creep fraction), for the
+    move as the controller planned it -- from ``q_start_rad`` when it was sent there
+    and not replanned since, else from here; with both, the larger -- and never more
+    than the speed from which the joint can still stop at its goal with its
+    acceleration (``sqrt(2 a e)`` plus one step's gain, the tracker's own bound).
+    LINEAR: the joint step to the goal scaled so that the TCP runs at that fraction
+    of ``model.linear_full_m_s`` (the line's tangent at the start is the first-order
+    step towards the goal). The TCP cap is left out: it only slows the robot further.
+    Zeros at the goal.
     """
     q = np.asarray(q_rad, np.float64)
     step = np.asarray(q_goal_rad, np.float64) - q
     if not np.any(np.abs(step) > 1e-12):
         return np.zeros(kinematics.N_AXES)
-    if mode == "PTP":
-        v_lim, _ = ptp_limits(arm, q, q + step, 1.0, model.accel_fraction)
-        return np.asarray(np.sign(step) * v_lim, np.float64)
-    tcp = capsule_end_velocities(arm, q, step)[_TOOL, 1]  # per unit of the step
-    speed = float(np.linalg.norm(tcp))
-    if speed <= 1e-12:  # a pure rotation about the TCP: no TCP speed to scale by
-        v_lim, _ = ptp_limits(arm, q, q + step, 1.0, model.accel_fraction)
-        return np.asarray(np.sign(step) * v_lim, np.float64)
-    return np.asarray(step * (model.linear_full_m_s / speed), np.float64)
+    runs = min(1.0, max(fraction, model.creep_fraction))
+    if mode == "LINEAR":
+        shares = joint_contributions(arm, q) if contributions is None else contributions
+        tcp = step @ shares[_TOOL, 1]  # (6,) @ (6, 3): the TCP velocity per unit of the step
+        speed = float(np.linalg.norm(tcp))
+        if speed > 1e-12:
+            return np.asarray(np.abs(step) * (runs * model.linear_full_m_s / speed), np.float64)
+        # a pure rotation about the TCP: bounded as a PTP move
+    v_lim, a_lim = ptp_limits(arm, q, q + step, runs, model.accel_fraction)
+    if q_start_rad is not None:
+        start = np.asarray(q_start_rad, np.float64)
+        if np.any(np.abs(np.asarray(q_goal_rad) - start) > 1e-12):
+            planned, planned_a = ptp_limits(arm, start, q_goal_rad, runs, model.accel_fraction)
+            v_lim = np.maximum(v_lim, planned)
+            a_lim = np.maximum(a_lim, planned_a)
+    reach = np.sqrt(2.0 * a_lim * np.abs(step)) + a_lim * _TRACKER_STEP_S
+    return np.asarray(np.minimum(v_lim, reach), np.float64)
 
 
-def cap_fraction(full_end_velocities: FloatArray, model: SpeedModel) -> float:
-    """The fraction at which the TCP reaches the cap for these velocities at fraction 1
-    (1 when it never does): beyond it a higher fraction moves no point faster."""
-    tcp = float(np.linalg.norm(full_end_velocities[_TOOL, 1]))
-    if tcp <= model.tcp_cap_m_s:
-        return 1.0
-    return model.tcp_cap_m_s / tcp
-
-
-def effective_fraction(fraction: float, f_cap: float, model: SpeedModel) -> float:
-    """The share of the fraction-1 speeds the robot really moves at when asked ``fraction``:
-    at least the creep fraction, at most the cap's."""
-    return min(max(fraction, model.creep_fraction), f_cap)
+def joint_senses(q_rad: FloatArray, q_goal_rad: FloatArray, qd_rad_s: FloatArray) -> FloatArray:
+    """float64 (6,): the sense each joint moves in on the way to the goal (+1, -1), 0 where
+    it may move either way (it still runs the other way, from an earlier move)."""
+    sense = np.sign(np.asarray(q_goal_rad, np.float64) - np.asarray(q_rad, np.float64))
+    against = np.sign(np.asarray(qd_rad_s, np.float64)) * sense < 0
+    return np.asarray(np.where(against, 0.0, sense), np.float64)
 
 
 def speed_towards(end_velocities: FloatArray, direction: FloatArray | None) -> float:

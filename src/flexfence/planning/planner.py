@@ -43,11 +43,12 @@ from flexfence.planning.inputs import PerceptionView
 from flexfence.planning.latch import ContactLatch
 from flexfence.planning.link_speed import (
     SpeedModel,
-    cap_fraction,
-    capsule_end_velocities_many,
-    effective_fraction,
-    full_speed_joint_velocity,
+    joint_contributions,
+    joint_senses,
+    joint_speed_limits,
+    shares_towards,
     speed_towards,
+    velocities,
 )
 from flexfence.planning.routine import WorkRoutine
 from flexfence.planning.speed import pixel_speed_fraction
@@ -73,6 +74,10 @@ _NEEDS_CALIBRATION = frozenset({"static-zones", "ssm", "evasion", "combined"})
 #: Capsules of fixed parts (the base): no moving hazard (ISO/TS 15066 5.5.4.2.3).
 _FIXED = frozenset({"base"})
 _MOVING = tuple(k for k, name in enumerate(kinematics.CAPSULE_NAMES) if name not in _FIXED)
+
+
+def _command_key(goal: FloatArray, mode: str, fraction: float) -> tuple[bytes, str, float]:
+    return np.round(goal, 9).tobytes(), mode, round(min(1.0, fraction), 6)
 
 
 def cell_reaction_time_s(config: CellConfig) -> float:
@@ -227,6 +232,7 @@ class Planner:
         self.full_speed_m_s = self.speed_model.tcp_cap_m_s
         self.latch = ContactLatch(pc.contact_latch)
         self._goal_q: tuple[bytes, FloatArray | None] | None = None
+        self._sent: tuple[tuple[bytes, str, float], FloatArray] | None = None
         self.stopping_envelope: StoppingEnvelope | None = None
         self.last_plan: EvasionPlan | None = None
         self._held: _Demand | None = None
@@ -263,10 +269,22 @@ class Planner:
         Never raises on the situation it is given: every fault is a stop with its reason.
         """
         try:
-            return self._step(result, state, now_s)
+            command = self._step(result, state, now_s)
         except Exception as exc:  # a safety function answers a fault with a stop
             log.exception("planner fault")
-            return self._emit(now_s, _Demand(now_s, 0.0, f"planner fault: {exc}"), None, "PTP")
+            command = self._emit(now_s, _Demand(now_s, 0.0, f"planner fault: {exc}"), None, "PTP")
+        self._note_sent(command, state)
+        return command
+
+    def _note_sent(self, command: Command, state: RobotState | None) -> None:
+        """Remember where the controller plans the commanded move from: it replans (from
+        where the robot is) whenever goal, mode or speed change, else keeps its plan."""
+        if command.stop or command.goal is None or state is None:
+            self._sent = None
+            return
+        key = _command_key(command.goal, command.mode, command.speed_fraction)
+        if self._sent is None or self._sent[0] != key:
+            self._sent = (key, np.asarray(state.q_rad, np.float64).copy())
 
     def _step(
         self, result: PerceptionView | None, state: RobotState | None, now_s: float
@@ -534,55 +552,91 @@ class Planner:
         q_goal = self._goal_joints(goal, q)
         if q_goal is None:
             return _Demand(now_s, 0.0, "goal unreachable: no joint solution for the speed check")
-        full, now_v = capsule_end_velocities_many(
-            self.arm,
-            q,
-            np.stack([full_speed_joint_velocity(self.arm, q, q_goal, move, model), state.qd_rad_s]),
-        )
-        f_cap = cap_fraction(full, model)
-        robot_points = np.asarray(result.link_robot_point_m, np.float64)
-        object_points = np.asarray(result.link_object_point_m, np.float64)
-        fraction = 1.0
-        binding: tuple[int, float, float, float, float] | None = None  # k, d, allowed, S_p, v
-        for k in _MOVING:
+        shares = joint_contributions(self.arm, q)
+        # LINEAR moves follow the line's joint path: the senses of the step hold too.
+        senses = joint_senses(q, q_goal, state.qd_rad_s)
+        robot_points = np.asarray(result.link_robot_point_m, np.float64).tolist()
+        object_points = np.asarray(result.link_object_point_m, np.float64).tolist()
+        near: list[tuple[int, float, float, tuple[float, float, float] | None]] = []
+        for k in _MOVING:  # plain floats: a handful of 3-vectors every cycle
             d = float(links[k])
             if not math.isfinite(d):
                 continue
-            direction: FloatArray | None = None
-            line = object_points[k] - robot_points[k]
-            length = float(np.linalg.norm(line))
+            (rx, ry, rz), (ox, oy, oz) = robot_points[k], object_points[k]
+            lx, ly, lz = ox - rx, oy - ry, oz - rz
+            length = math.sqrt(lx * lx + ly * ly + lz * lz)
+            direction = None
             if math.isfinite(length) and length > 1e-9:
-                direction = line / length
+                direction = (lx / length, ly / length, lz / length)
             v_h = p.human_speed_at(d)
             allowed = max_robot_speed_m_s(d, p, v_h)
-            v_now = speed_towards(now_v[k], direction)
-            name = kinematics.CAPSULE_NAMES[k]
             if allowed < 0.0:
                 s_p = protective_separation_m(0.0, p, v_h)
+                name = kinematics.CAPSULE_NAMES[k]
                 return _Demand(
                     now_s,
                     0.0,
                     f"{name} separation {d:.3f} m below S_p {s_p:.3f} m at rest",
                     {"separation_m": separation, "link_separation_m": d, "s_p_m": s_p},
                 )
-            towards = speed_towards(full[k], direction)  # at fraction 1, before the cap
-            if towards * f_cap <= allowed:
-                f_k = 1.0
-            else:
-                f_k = allowed / towards
-                if effective_fraction(f_k, f_cap, model) * towards > allowed * (1 + 1e-9):
-                    return _Demand(
-                        now_s,
-                        0.0,
-                        f"{name} separation {d:.3f} m: even the creep speed is too fast",
-                        {"separation_m": separation, "link_separation_m": d},
-                    )
-            if binding is None or f_k < fraction:
-                s_p_now = protective_separation_m(v_now, p, v_h)
-                binding = (k, d, allowed, s_p_now, v_now)
-            fraction = min(fraction, f_k)
-        if binding is None:
+            near.append((k, d, allowed, direction))
+        if not near:
             return _Demand(now_s, 1.0, "no object")
+
+        # Per near link and end, what each joint adds towards the person at worst (n, 2, 6).
+        index = [k for k, _d, _a, _u in near]
+        directions = np.array([(0.0, 0.0, 0.0) if u is None else u for _k, _d, _a, u in near])
+        towards = shares_towards(shares[index], directions, senses)
+        unknown = [j for j, (_k, _d, _a, u) in enumerate(near) if u is None]
+        if unknown:  # no direction known: the full speed, the worst case
+            towards[unknown] = shares_towards(shares[[index[j] for j in unknown]], None)
+        allowances = np.array([allowed for _k, _d, allowed, _u in near])
+        goal_key = np.round(goal, 9).tobytes()
+
+        def excess(fraction: float) -> float:
+            """The largest bound / allowance of the near links at ``fraction`` (<= 1: safe)."""
+            sent = self._sent
+            start = None
+            if sent is not None and sent[0] == (goal_key, move, round(min(1.0, fraction), 6)):
+                start = sent[1]  # the controller keeps the move it planned from there
+            limits = joint_speed_limits(
+                self.arm, q, q_goal, move, fraction, model, start, contributions=shares
+            )
+            bounds = (towards @ limits).max(axis=1)
+            with np.errstate(divide="ignore"):
+                return float(np.max(bounds / allowances))
+
+        # The largest fraction whose joint limits keep every link within its allowance. The
+        # bound grows with the fraction, nearly in proportion: a few rescalings from 1 find
+        # it; where they do not settle, a bisection between the creep fraction and them.
+        creep = model.creep_fraction
+        fraction = 1.0
+        ratio = excess(fraction)
+        for _ in range(3):
+            if ratio <= 1.0:
+                break
+            fraction = max(fraction / ratio * (1.0 - 1e-9), creep)
+            ratio = excess(fraction)
+        if ratio > 1.0:
+            if excess(creep) > 1.0:
+                return _Demand(
+                    now_s,
+                    0.0,
+                    f"separation {separation:.3f} m: even the creep speed is too fast",
+                    {"separation_m": separation},
+                )
+            low, high = creep, fraction
+            for _ in range(12):
+                middle = 0.5 * (low + high)
+                if excess(middle) <= 1.0:
+                    low = middle
+                else:
+                    high = middle
+            fraction = low
+        k, d, allowed, u = min(near, key=lambda item: item[2])  # the tightest allowance
+        now_v = velocities(shares[k : k + 1], state.qd_rad_s)[0]
+        v_now = speed_towards(now_v, None if u is None else np.array(u))
+        binding = (k, d, allowed, protective_separation_m(v_now, p, p.human_speed_at(d)), v_now)
         k, d, allowed, s_p_now, v_now = binding
         numbers = {
             "separation_m": separation,

@@ -742,28 +742,31 @@ def singularities(arm: ArmModel, q_rad: ArrayLike, tol: float = 1e-3) -> list[st
 
 
 def capsule_axes(arm: ArmModel, q_rad: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """The capsules' axis end points at ``q_rad`` and the DH frames they come from.
+    """The capsules' axis end points at ``q_rad`` and the joint axes that move them.
 
-    Returns ``(ends, frames)``: float64 (K, 2, 3) end points in the base frame (metres,
-    the order of :data:`CAPSULE_NAMES`, as :func:`link_capsules`) and float64 (7, 4, 4)
-    :func:`joint_frames`.
+    Returns ``(ends, axes)``: float64 (K, 2, 3) end points in the base frame (metres,
+    the order of :data:`CAPSULE_NAMES`, as :func:`link_capsules`) and float64 (6, 2, 3)
+    the joint axes, each as (unit direction z_i, a point o_i on it) of frames 0 to 5
+    (joint ``i + 1`` turns about ``z_i`` through ``o_i``, :func:`joint_frames`).
     """
-    frames = _frames(arm, _as_q(q_rad))
-    origin = frames[:, :3, 3]
-    tcp = (frames[N_AXES] @ _tool(arm))[:3, 3]
+    frames = _chain_frames(arm._chain, _as_q(q_rad).tolist())
+    o = [(f[3], f[7], f[11]) for f in frames]
+    tcp = _tcp_point(arm._chain, frames[N_AXES])
     r_base = arm.base_radius_m
-    ends = np.empty((len(CAPSULE_NAMES), 2, 3))
-    ends[0, 0] = (0.0, 0.0, r_base)
-    ends[0, 1] = (0.0, 0.0, arm.base_height_m - r_base)
-    ends[1, 0] = (0.0, 0.0, arm.base_height_m)
-    ends[1, 1] = origin[1]
-    ends[2] = origin[1:3]
-    ends[3] = origin[3:5]
-    ends[4, 0] = origin[4]
-    ends[4, 1] = origin[6]
-    ends[5, 0] = origin[6]
-    ends[5, 1] = tcp
-    return ends, frames
+    h = arm.base_height_m
+    ends = np.array(
+        [
+            ((0.0, 0.0, r_base), (0.0, 0.0, h - r_base)),
+            ((0.0, 0.0, h), o[1]),
+            (o[1], o[2]),
+            (o[3], o[4]),
+            (o[4], o[6]),
+            (o[6], tcp),
+        ],
+        np.float64,
+    )
+    axes = np.array([((f[2], f[6], f[10]), (f[3], f[7], f[11])) for f in frames[:N_AXES]])
+    return ends, axes
 
 
 def link_capsules(arm: ArmModel, q_rad: ArrayLike) -> list[Capsule]:
@@ -774,16 +777,30 @@ def link_capsules(arm: ArmModel, q_rad: ArrayLike) -> list[Capsule]:
     (joint 2 to joint 3), forearm (frame 3 origin to wrist centre; the short
     elbow offset is inside the upper-arm capsule), wrist (wrist centre to
     flange) and tool (flange to TCP; a sphere when the tool offset is 0).
-    Radii are ``arm.link_radius_m``; the axes are :func:`capsule_axes`.
+    Radii are ``arm.link_radius_m``.
 
     >>> caps = link_capsules(default_arm(), np.zeros(6))
     >>> [c.name for c in caps][:3], float(caps[0].a_m[2] - caps[0].radius_m)
     (['base', 'shoulder', 'upper_arm'], 0.0)
     """
-    ends, _ = capsule_axes(arm, q_rad)
+    frames = _frames(arm, _as_q(q_rad))
+    origin = frames[:, :3, 3]
+    tcp = (frames[N_AXES] @ _tool(arm))[:3, 3]
+    r_base = arm.base_radius_m
+    base_bottom = np.array([0.0, 0.0, r_base])
+    base_top = np.array([0.0, 0.0, arm.base_height_m - r_base])
+    column_bottom = np.array([0.0, 0.0, arm.base_height_m])
+    segments = [
+        (base_bottom, base_top),
+        (column_bottom, origin[1]),
+        (origin[1], origin[2]),
+        (origin[3], origin[4]),
+        (origin[4], origin[6]),
+        (origin[6], tcp),
+    ]
     return [
-        Capsule(a, b, float(radius), name)
-        for (a, b), radius, name in zip(ends, arm.link_radius_m, CAPSULE_NAMES, strict=True)
+        Capsule(a.copy(), b.copy(), float(radius), name)
+        for (a, b), radius, name in zip(segments, arm.link_radius_m, CAPSULE_NAMES, strict=True)
     ]
 
 
