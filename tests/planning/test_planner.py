@@ -280,6 +280,23 @@ def test_evasion_relocates_a_blocked_goal() -> None:
     np.testing.assert_allclose(plan.path_xy_m[-1], goal)
 
 
+def test_a_goal_reached_on_the_safety_borderline_lets_the_routine_go_on() -> None:
+    """Where the goal lies beyond the safety borderline the TCP goes as near as it may; once
+    there the next goal becomes active (no standstill under a 100 % command)."""
+    planner = make("evasion", safety_margin_mm=100.0)
+    angles = np.arange(-180.0, 180.0, 5.0)
+    border = ring_border(planner, np.where(np.abs(angles - 30) <= 10, 0.7, 1.8))
+    first = planner.step(FakeResult(borderline=border), state_at_tcp((1.0, -0.3, 0.8)), 0.0)
+    assert first.goal is not None and planner.routine.index == 0
+    plan = planner.last_plan
+    assert plan is not None and plan.relocated
+    there = (float(plan.goal_xy_m[0]), float(plan.goal_xy_m[1]), 0.8)
+    cmd = planner.step(FakeResult(borderline=border, timestamp=0.1), state_at_tcp(there, 0.1), 0.1)  # type: ignore[arg-type]
+    assert planner.routine.index == 1 and planner.goals_relocated == 1
+    assert cmd.goal is not None and not cmd.stop
+    assert np.linalg.norm(cmd.goal[:2, 3] - np.array(there[:2])) > 0.05  # on to the next goal
+
+
 def test_dynamic_margin() -> None:
     planner = make("evasion")
     p = planner.params

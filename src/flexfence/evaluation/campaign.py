@@ -38,6 +38,7 @@ from flexfence.evaluation.metrics import (
     WorkGoals,
     compute_metrics,
 )
+from flexfence.runtime.components import work_routine
 from flexfence.sim.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -133,13 +134,12 @@ def lockstep_cell_data(config: CellConfig, robot_method: str, seed: int) -> Cell
     return CellData(backgrounds, calibrations, perception)
 
 
-def work_goals(config: CellConfig) -> WorkGoals | None:
-    """The planner's work routine of ``config`` (``planning.goals_mm``), for counting goals."""
-    positions_mm = getattr(config.planning, "goals_mm", None)
-    if positions_mm is None:  # a planning config without a routine: the runner's count
-        return None
+def work_goals(config: CellConfig, scenario: Scenario | None = None) -> WorkGoals:
+    """The routine the planner drives in this scenario (:func:`work_routine`: the scenario's
+    robot waypoints, else ``planning.goals_mm``), for counting goals on the truth."""
+    routine = work_routine(config, scenario)
     return WorkGoals(
-        np.asarray(positions_mm, dtype=float) / 1000.0, config.planning.goal_tolerance_mm / 1000.0
+        np.array([g[:3, 3] for g in routine.goals], dtype=float), routine.tolerance_m
     )
 
 
@@ -176,7 +176,7 @@ def evaluate_scenario(
     ``baseline_progress_per_min`` gives that baseline's ``progress_per_min`` directly.
     ``separation`` and ``keep_trace`` are those of
     :func:`flexfence.evaluation.metrics.compute_metrics`; the goals are counted on the
-    true TCP against the config's work routine (:func:`work_goals`).
+    true TCP against the routine the planner drives (:func:`work_goals`).
     """
     check_mode(mode, robot_method)
     built_for = getattr(cell_data.perception, "robot_method", robot_method)
@@ -215,7 +215,7 @@ def evaluate_scenario(
     return compute_metrics(
         steps,
         baseline_progress_per_min=baseline_progress_per_min,
-        goals=work_goals(config),
+        goals=work_goals(config, scenario),
         separation=separation,
         keep_trace=keep_trace,
     )

@@ -50,7 +50,7 @@ from flexfence.planning.link_speed import (
     speed_towards,
     velocities,
 )
-from flexfence.planning.routine import WorkRoutine
+from flexfence.planning.routine import WorkRoutine, goal_distance_m
 from flexfence.planning.speed import pixel_speed_fraction
 from flexfence.planning.ssm import (
     SsmParameters,
@@ -169,6 +169,7 @@ class Planner:
     stopping_envelope: the TCP's stopping envelope of the last cycle with a robot state.
     last_plan: the last evasion plan (for the dashboard), or None.
     routine: the work routine (its ``index`` is the active goal).
+    goals_relocated: goals reached on the safety borderline instead (Thesis 5.5.5).
     """
 
     def __init__(
@@ -231,6 +232,7 @@ class Planner:
         self.speed_model = SpeedModel.from_motion(motion, pc.full_speed_tcp_mm_s)
         self.full_speed_m_s = self.speed_model.tcp_cap_m_s
         self.latch = ContactLatch(pc.contact_latch)
+        self.goals_relocated = 0
         self._goal_q: tuple[bytes, FloatArray | None] | None = None
         self._sent: tuple[tuple[bytes, str, float], FloatArray] | None = None
         self.stopping_envelope: StoppingEnvelope | None = None
@@ -452,7 +454,12 @@ class Planner:
         )
 
     def _evasion(
-        self, result: PerceptionView, state: RobotState, goal: FloatArray, now_s: float
+        self,
+        result: PerceptionView,
+        state: RobotState,
+        goal: FloatArray,
+        now_s: float,
+        skipped: int = 0,
     ) -> tuple[FloatArray | None, MoveMode, _Demand]:
         pc = self.config.planning
         if result.borderline is None:
@@ -482,6 +489,18 @@ class Planner:
             if plan.relocated:
                 target = goal.copy()
                 target[:2, 3] = plan.goal_xy_m
+                near = goal_distance_m(tcp, target[:3, 3]) < self.routine.tolerance_m
+                if near and skipped < len(self.routine.goals) - 1:
+                    # As near the goal as the safety borderline allows: the routine goes on
+                    # (it would otherwise wait there for ever, at full speed and no stop).
+                    log.info(
+                        "goal %d reached on the safety borderline, %.0f mm short of it",
+                        self.routine.index,
+                        goal_distance_m(goal[:3, 3], target[:3, 3]) * 1000.0,
+                    )
+                    self.goals_relocated += 1
+                    goal = self.routine.advance()
+                    return self._evasion(result, state, goal, now_s, skipped + 1)
             reason = "goal relocated onto the safety borderline" if plan.relocated else plan.reason
             if not _pose_reachable(self.arm, target, self._tool_offset_m):
                 return None, "PTP", _Demand(now_s, 0.0, "relocated goal unreachable", numbers)

@@ -119,6 +119,12 @@ class WorkRoutine:
             self.index = (self.index + 1) % len(self.goals)
         return self.goal
 
+    def advance(self) -> FloatArray:
+        """Make the next goal active (the current one was reached where it could be: on the
+        safety borderline, Thesis 5.5.5); the new active goal."""
+        self.index = (self.index + 1) % len(self.goals)
+        return self.goal
+
     def unreachable(self, arm: kinematics.ArmModel) -> list[int]:
         """Indices of goals no in-limit inverse-kinematics solution reaches (Thesis 3.1)."""
         return [i for i, T in enumerate(self.goals) if not kinematics.inverse(arm, T)]

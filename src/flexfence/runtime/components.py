@@ -5,7 +5,8 @@
 * :func:`perceiving_cameras`, :func:`build_cell_perception` -- which of the cell's cameras
   perception uses (every one with the ``model`` method, the first with the thesis's),
   and their pipelines fused (:class:`~flexfence.perception.fusion.CameraFusion`).
-* :func:`make_planner` -- the planner of ``flexfence.planning.planner`` in the given mode.
+* :func:`work_routine`, :func:`make_planner` -- the routine the robot works, and the planner
+  of ``flexfence.planning.planner`` in the given mode driving it.
 * :func:`acquire_background_sim` -- a background of the simulated cell with nobody in it,
   the robot working with its model's pixels left out (given a calibration), or parked
   upright over its base (Thesis 4.3.2: the cell free of dynamic objects).
@@ -125,6 +126,20 @@ def build_cell_perception(
         raise ConfigError(str(exc)) from exc
 
 
+def work_routine(config: CellConfig, scenario: Scenario | None = None) -> WorkRoutine:
+    """The work routine the planner drives (Thesis 4.4.1): a scenario's robot program's joint
+    waypoints (their TCP poses, ``goal_tolerance_mm``) when it has one, else
+    ``config.planning.goals_mm``. The one place that says which routine runs, so what the
+    metrics count is what the robot works."""
+    planning = config.planning
+    if scenario is not None and scenario.robot.waypoints_deg:
+        waypoints = [np.radians(np.asarray(w, dtype=float)) for w in scenario.robot.waypoints_deg]
+        return WorkRoutine.from_joint_waypoints(
+            kinematics.default_arm(), waypoints, planning.goal_tolerance_mm / 1000.0
+        )
+    return WorkRoutine.from_positions_mm(planning.goals_mm, planning.goal_tolerance_mm)
+
+
 def make_planner(
     config: CellConfig,
     calibration: CalibrationRecord | None,
@@ -132,22 +147,16 @@ def make_planner(
     scenario: Scenario | None = None,
 ) -> Planner:
     """The planner (:class:`~flexfence.planning.planner.Planner`) in ``mode``, one of
-    :data:`PLANNER_MODES`; ``config.planning`` holds the rest of its settings.
-
-    With a ``scenario`` its robot program's joint waypoints are the work routine's goals
-    (their TCP poses, ``goal_tolerance_mm``), so the robot works the scenario's routine
-    and ``goals_reached`` counts its waypoints; without, ``config.planning.goals_mm``.
-    """
+    :data:`PLANNER_MODES`, driving :func:`work_routine`; ``config.planning`` holds the rest
+    of its settings."""
     if mode not in PLANNER_MODES:
         raise ConfigError(f"--mode must be one of {', '.join(PLANNER_MODES)}; got {mode!r}")
     planning = config.planning.model_copy(update={"mode": mode})
-    routine = None
-    if scenario is not None:
-        waypoints = [np.radians(np.asarray(w, dtype=float)) for w in scenario.robot.waypoints_deg]
-        routine = WorkRoutine.from_joint_waypoints(
-            kinematics.default_arm(), waypoints, planning.goal_tolerance_mm / 1000.0
-        )
-    return Planner(config.model_copy(update={"planning": planning}), calibration, routine=routine)
+    return Planner(
+        config.model_copy(update={"planning": planning}),
+        calibration,
+        routine=work_routine(config, scenario),
+    )
 
 
 class GoalCounter:
