@@ -291,7 +291,7 @@ def test_a_goal_reached_on_the_safety_borderline_lets_the_routine_go_on() -> Non
     plan = planner.last_plan
     assert plan is not None and plan.relocated
     there = (float(plan.goal_xy_m[0]), float(plan.goal_xy_m[1]), 0.8)
-    cmd = planner.step(FakeResult(borderline=border, timestamp=0.1), state_at_tcp(there, 0.1), 0.1)  # type: ignore[arg-type]
+    cmd = planner.step(FakeResult(borderline=border, timestamp=0.1), state_at_tcp(there, 0.1), 0.1)
     assert planner.routine.index == 1 and planner.goals_relocated == 1
     assert cmd.goal is not None and not cmd.stop
     assert np.linalg.norm(cmd.goal[:2, 3] - np.array(there[:2])) > 0.05  # on to the next goal
