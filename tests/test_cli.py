@@ -83,6 +83,18 @@ def test_config_check_reports_errors(tmp_path: Path) -> None:
     assert f"{path}:2: robot.port" in result.stderr
 
 
+def test_config_check_refuses_a_fast_robot_whose_goals_lie_in_its_margin(tmp_path: Path) -> None:
+    """Reduced speed off at 4 m/s: the dynamic safety margin swallows the routine's goals,
+    so the empty cell would stop; the check says so (and the planner stops with it)."""
+    path = tmp_path / "fast.toml"
+    path.write_text("[robot]\nreduced_speed = false\n[planning]\nfull_speed_tcp_mm_s = 4000\n")
+    result = _run("config", "check", str(path))
+    assert result.returncode == 2
+    assert "planning.goals_mm: goal 0" in result.stderr and "safety margin" in result.stderr
+    path.write_text(path.read_text() + "safety_margin_mm = 150\n")
+    assert _run("config", "check", str(path)).returncode == 0
+
+
 def test_perceive_writes_per_frame_results(tmp_path: Path) -> None:
     rec = tmp_path / "cross.npz"
     assert _run("sim", "--scenario", "cross", "--seconds", "3", "--out", str(rec)).returncode == 0

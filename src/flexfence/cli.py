@@ -65,8 +65,13 @@ def config_check(
 ) -> None:
     """Validate a config file; every problem is reported with its key path and line."""
     from flexfence.config import load_config
+    from flexfence.runtime.components import config_problems
 
-    load_config(file)
+    problems = config_problems(load_config(file))
+    if problems:
+        for problem in problems:
+            typer.echo(f"{file}: {problem}", err=True)
+        raise typer.Exit(2)
     typer.echo(f"{file}: OK")
 
 
@@ -1044,7 +1049,8 @@ def main() -> None:
     """Entry point: run the app, turning flexfence errors into a message and exit code 2."""
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
-        app(standalone_mode=False)
+        # Without standalone mode click hands back an Exit's code instead of exiting.
+        code = app(standalone_mode=False)
     except FlexfenceError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise SystemExit(2) from None
@@ -1058,6 +1064,8 @@ def main() -> None:
             show()
             raise SystemExit(code) from None
         raise
+    if isinstance(code, int) and code != 0:
+        raise SystemExit(code)
 
 
 if __name__ == "__main__":

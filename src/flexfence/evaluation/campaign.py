@@ -138,9 +138,7 @@ def work_goals(config: CellConfig, scenario: Scenario | None = None) -> WorkGoal
     """The routine the planner drives in this scenario (:func:`work_routine`: the scenario's
     robot waypoints, else ``planning.goals_mm``), for counting goals on the truth."""
     routine = work_routine(config, scenario)
-    return WorkGoals(
-        np.array([g[:3, 3] for g in routine.goals], dtype=float), routine.tolerance_m
-    )
+    return WorkGoals(np.array([g[:3, 3] for g in routine.goals], dtype=float), routine.tolerance_m)
 
 
 def check_mode(mode: str, robot_method: str) -> None:

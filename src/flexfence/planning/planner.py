@@ -233,6 +233,11 @@ class Planner:
         self.full_speed_m_s = self.speed_model.tcp_cap_m_s
         self.latch = ContactLatch(pc.contact_latch)
         self.goals_relocated = 0
+        self.routine_problem: str | None = None
+        if self.mode in ("evasion", "combined") and self._projector is not None:
+            self.routine_problem = self._goals_beyond_margin(calibration)
+            if self.routine_problem is not None:
+                log.warning("%s", self.routine_problem)
         self._goal_q: tuple[bytes, FloatArray | None] | None = None
         self._sent: tuple[tuple[bytes, str, float], FloatArray] | None = None
         self.stopping_envelope: StoppingEnvelope | None = None
@@ -367,10 +372,48 @@ class Planner:
             demand = _Demand(demand.t_s, demand.fraction, demand.reason, numbers)
         return self._emit(now_s, demand, goal, move)
 
+    def _goals_beyond_margin(self, calibration: CalibrationRecord | None) -> str | None:
+        """Why the routine cannot be worked in an empty cell: a goal lies beyond the safety
+        borderline of the empty view (the view's edge shrunk by the dynamic margin at full
+        speed, Thesis 5.5.5, 7.2), or None. Such a goal would be moved inwards for ever and
+        a TCP there stops the robot, so the config is refused with the figures."""
+        assert self._projector is not None
+        if calibration is None or self.config.planning.safety_margin_mm is not None:
+            return None
+        from flexfence.perception.reachable import ReachableSpace
+
+        centre = (round(calibration.base_centre_rc[0]), round(calibration.base_centre_rc[1]))
+        try:
+            border_rc = ReachableSpace(self.camera.shape, centre).borderline(
+                np.zeros(self.camera.shape, bool)
+            )
+        except ValueError:
+            return None  # the base outside the view: the evasion stops with its own reason
+        rest = RobotState(t_s=0.0, q_rad=np.zeros(6), T_base_tcp=np.eye(4))
+        margin = self.safety_margin_m(rest)
+        for i, goal in enumerate(self.routine.goals):
+            height = float(goal[2, 3])
+            if self._camera_height_m <= height:
+                continue
+            border = self._projector.at_height(border_rc, height)
+            plan = plan_evasion(goal[:2, 3], goal[:2, 3], border, margin_m=margin)
+            if plan.status == "blocked" or plan.relocated:
+                p = goal[:3, 3] * 1000.0
+                return (
+                    f"goal {i} at ({p[0]:.0f}, {p[1]:.0f}, {p[2]:.0f}) mm lies beyond the safety "
+                    f"borderline of the empty view: the safety margin at the full "
+                    f"{self.full_speed_m_s * 1000:.0f} mm/s is {margin * 1000:.0f} mm (thesis "
+                    "5.5.5); lower planning.full_speed_tcp_mm_s or the robot's speed, move the "
+                    "goal inwards, or set planning.safety_margin_mm"
+                )
+        return None
+
     def _input_problem(
         self, result: PerceptionView | None, state: RobotState | None, now_s: float
     ) -> str | None:
         cfg = self.config
+        if self.routine_problem is not None:
+            return self.routine_problem
         if result is None:
             return "no perception result"
         age = now_s - result.timestamp

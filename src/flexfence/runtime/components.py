@@ -10,7 +10,9 @@
 * :func:`acquire_background_sim` -- a background of the simulated cell with nobody in it,
   the robot working with its model's pixels left out (given a calibration), or parked
   upright over its base (Thesis 4.3.2: the cell free of dynamic objects).
-* :func:`truth_calibration` -- the simulation's exact camera-to-robot calibration.
+* :func:`truth_calibration` -- the simulation's exact camera-to-robot calibration;
+  :func:`configured_calibration` the configured mount's.
+* :func:`config_problems` -- what makes a valid config unworkable (``config check``).
 """
 
 from __future__ import annotations
@@ -261,17 +263,35 @@ def acquire_background_sim(
 def truth_calibration(world: SimWorld, camera_index: int = 0) -> CalibrationRecord:
     """The exact calibration of the simulated camera (from the simulation's truth)."""
     cam = world.cameras[camera_index]
-    T_robot_camera = cam.T_world_camera  # the world frame is the robot base frame
+    return _calibration_of(cam.model, cam.config.id, cam.T_world_camera, world.arm)
+
+
+def configured_calibration(config: CellConfig, camera_index: int = 0) -> CalibrationRecord:
+    """A calibration that is exactly the camera's configured mount (``position_m``,
+    ``look_at_m``): what the cell would be were it built as drawn (config checks)."""
+    from flexfence.sim.camera import camera_model_from_config, look_at
+
+    cam = config.cameras[camera_index]
+    T = look_at(cam.position_m, cam.look_at_m, cam.image_up_m)
+    return _calibration_of(camera_model_from_config(cam), cam.id, T, kinematics.default_arm())
+
+
+def _calibration_of(
+    camera: CameraModel,
+    camera_id: str,
+    T_robot_camera: NDArray[np.float64],
+    arm: kinematics.ArmModel,
+) -> CalibrationRecord:
     points_robot = np.array(
         [[0.5, 0.0, 0.5], [0.0, 0.8, 0.2], [-0.4, -0.6, 1.0], [1.0, 0.5, 0.0], [0.3, -1.0, 1.2]]
     )
     points_camera = apply_transform(invert_transform(T_robot_camera), points_robot)
-    pixels = cam.model.project(points_camera)
-    centre, radius = base_circle_px(cam.model, T_robot_camera, world.arm)
+    pixels = camera.project(points_camera)
+    centre, radius = base_circle_px(camera, T_robot_camera, arm)
     return CalibrationRecord(
-        camera_id=cam.config.id,
-        width_px=cam.model.width_px,
-        height_px=cam.model.height_px,
+        camera_id=camera_id,
+        width_px=camera.width_px,
+        height_px=camera.height_px,
         method="least-squares",
         points_camera_m=np.asarray(points_camera, dtype=np.float64),
         points_robot_m=points_robot,
@@ -281,3 +301,18 @@ def truth_calibration(world: SimWorld, camera_index: int = 0) -> CalibrationReco
         base_centre_rc=centre,
         base_radius_px=radius,
     )
+
+
+def config_problems(config: CellConfig) -> list[str]:
+    """What makes a valid config unworkable, each as ``key: why`` (``flexfence config check``).
+
+    The planner of every mode that plans an evasion path is built on the configured camera
+    mount: a routine goal beyond the safety borderline of the empty view (the fast-robot
+    margin, Thesis 5.5.5) would stop the robot in an empty cell.
+    """
+    problems: list[str] = []
+    mode = config.planning.mode if config.planning.mode in ("evasion", "combined") else "combined"
+    planner = make_planner(config, configured_calibration(config), mode)
+    if planner.routine_problem is not None:
+        problems.append(f"planning.goals_mm: {planner.routine_problem}")
+    return problems
