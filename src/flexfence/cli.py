@@ -934,6 +934,14 @@ def evaluate(
     seconds: Annotated[
         float | None, typer.Option(help="Length of a run (default: the scenario's; campaign 4 s).")
     ] = None,
+    oracle: Annotated[
+        bool,
+        typer.Option(
+            "--oracle",
+            help="Also run the oracle (SSM on the true separation, no perception: the "
+            "cell's throughput limit) for progress_relative_to_oracle.",
+        ),
+    ] = False,
     relative: Annotated[
         bool, typer.Option(help="Also run the empty cell for goals_per_min_relative.")
     ] = False,
@@ -973,6 +981,7 @@ def evaluate(
         seed=seed,
         seconds=seconds,
         relative_to_empty=relative,
+        relative_to_oracle=oracle,
     )
     data = {"scenario": spec.name, "mode": mode, "robot_method": robot_method, **metrics.as_json()}
     if json_:

@@ -13,12 +13,7 @@ from flexfence.planning.link_speed import (
     SpeedModel,
     capsule_end_velocities,
     capsule_end_velocities_reference,
-    joint_contributions,
-    joint_senses,
-    joint_speed_limits,
-    speed_bound_towards,
     speed_towards,
-    velocities,
 )
 from flexfence.robot import kinematics
 from flexfence.robot.motion import MotionConfig, MotionCore
@@ -35,11 +30,11 @@ def test_end_velocities_agree_with_the_derivative(q: list[float], qd: list[float
     np.testing.assert_allclose(fast, reference, atol=1e-7)
 
 
-def test_the_base_never_moves() -> None:
+def test_the_base_never_moves_and_the_shoulder_only_with_joint_1() -> None:
     rng = np.random.default_rng(3)
-    shares = joint_contributions(ARM, rng.uniform(-1, 1, 6))
-    assert np.all(shares[0] == 0.0)  # the fixed base
-    assert np.all(shares[1, :, 1:] == 0.0)  # the shoulder moves with joint 1 only
+    q = rng.uniform(-1, 1, 6)
+    assert np.all(capsule_end_velocities(ARM, q, rng.uniform(-1, 1, 6))[0] == 0.0)
+    assert np.all(capsule_end_velocities(ARM, q, np.array([0.0, 1, 1, 1, 1, 1]))[1] == 0.0)
 
 
 def test_the_tool_end_is_the_tcp_velocity() -> None:
@@ -56,14 +51,10 @@ def _model(reduced: bool = True) -> SpeedModel:
 def test_speed_model_from_the_controller_settings() -> None:
     assert _model().tcp_cap_m_s == pytest.approx(0.25)
     assert _model(reduced=False).tcp_cap_m_s == pytest.approx(4.0)
-    assert _model().linear_full_m_s == pytest.approx(4.0)
     assert _model().creep_fraction == pytest.approx(0.01)
-    # Below the creep fraction the controller still creeps: the limits are the creep's.
-    q0, q1 = np.zeros(6), np.radians([30.0, -20.0, -15.0, 10.0, 5.0, 15.0])
-    np.testing.assert_allclose(
-        joint_speed_limits(ARM, q0, q1, "PTP", 0.001, _model()),
-        joint_speed_limits(ARM, q0, q1, "PTP", 0.01, _model()),
-    )
+    assert _model().speed_limit_m_s(0.001) == pytest.approx(0.0025)  # creeps
+    assert _model().fraction_for(0.125) == pytest.approx(0.5)
+    assert _model().fraction_for(0.002) is None  # below the creep speed: only a stop
 
 
 MOVES = [
@@ -76,23 +67,22 @@ MOVES = [
         np.radians([50.0, -10.0, -90.0, 0.0, 10.0, 90.0]),
     ),
 ]
-DIRECTIONS = [np.array(u, float) / np.linalg.norm(u) for u in ([1, 0, 0], [0, -1, 0], [1, 1, -1])]
 
 
 @pytest.mark.parametrize("move", range(len(MOVES)))
-@pytest.mark.parametrize("fraction", [0.005, 0.05, 0.3, 1.0])
+@pytest.mark.parametrize("fraction", [0.0, 0.05, 0.3, 1.0])
+@pytest.mark.parametrize("reduced", [True, False])
 @pytest.mark.parametrize("mode", ["PTP", "LINEAR"])
-def test_the_controller_never_moves_a_link_faster_than_the_bound(
-    move: int, fraction: float, mode: str
+def test_the_controller_holds_every_axis_point_within_the_speed_limit(
+    move: int, fraction: float, reduced: bool, mode: str
 ) -> None:
-    """At every step of a move the simulated controller runs at ``fraction``, no capsule moves
-    along any direction faster than :func:`speed_bound_towards` of the limits taken at that
-    step's pose (the planner takes them each frame) with the move's start."""
-    model = _model(reduced=False)  # no cap: the bound must hold on its own
+    """What the planner relies on: at every step of a move the simulated controller runs at
+    ``fraction``, no capsule axis end point moves faster than ``speed_limit_m_s``."""
+    model = _model(reduced)
     q0, q1 = MOVES[move]
     core = MotionCore(
         arm=ARM,
-        config=MotionConfig.from_robot(RobotConfig(reduced_speed=False)),
+        config=MotionConfig.from_robot(RobotConfig(reduced_speed=reduced)),
         clock=SimClock(),
         q0_rad=q0,
     )
@@ -100,49 +90,25 @@ def test_the_controller_never_moves_a_link_faster_than_the_bound(
         core.start(core.prepare_joints(q1, speed_fraction=fraction, mode=mode))  # type: ignore[arg-type]
     except Exception:
         pytest.skip("no straight line between these joints")
-    worst = -1.0
-    for _ in range(600):
-        s = core.step(0.01)
-        shares = joint_contributions(ARM, s.q_rad)
-        v = velocities(shares, s.qd_rad_s)
-        limits = joint_speed_limits(ARM, s.q_rad, q1, mode, fraction, model, q0)  # type: ignore[arg-type]
-        senses = joint_senses(s.q_rad, q1, s.qd_rad_s)
-        for u in DIRECTIONS:
-            bound = speed_bound_towards(shares, limits, u, senses)
-            actual = np.max(v @ u, axis=1)
-            worst = max(worst, float(np.max(actual - bound)))
-        if s.phase == "IDLE":
-            break
-    assert worst <= 1e-6
-
-
-def test_the_bound_is_not_far_from_the_speed() -> None:
-    """Head-on, the bound of a PTP cruise is within a factor of the tool's real speed."""
-    model = _model(reduced=False)
-    q0, q1 = MOVES[0]
-    core = MotionCore(
-        arm=ARM,
-        config=MotionConfig.from_robot(RobotConfig(reduced_speed=False)),
-        clock=SimClock(),
-        q0_rad=q0,
-    )
-    core.start(core.prepare_joints(q1, speed_fraction=0.3))
+    limit = model.speed_limit_m_s(fraction)
     fastest = 0.0
-    bound_there = 0.0
-    for _ in range(600):
+    for _ in range(500):
         s = core.step(0.01)
-        shares = joint_contributions(ARM, s.q_rad)
-        tool = velocities(shares, s.qd_rad_s)[-1, 1]
-        speed = float(np.linalg.norm(tool))
-        if speed > fastest:
-            limits = joint_speed_limits(ARM, s.q_rad, q1, "PTP", 0.3, model, q0)
-            head_on = tool / speed  # the person straight in the tool's way
-            fastest = speed
-            senses = joint_senses(s.q_rad, q1, s.qd_rad_s)
-            bound_there = float(speed_bound_towards(shares, limits, head_on, senses)[-1])
+        v = capsule_end_velocities(ARM, s.q_rad, s.qd_rad_s)
+        fastest = max(fastest, float(np.max(np.linalg.norm(v, axis=-1))))
         if s.phase == "IDLE":
             break
-    assert fastest <= bound_there <= 3.0 * fastest
+    # The cap is applied where each integration step ends: a step's state may be over it
+    # by the change of the lever arms within the step (below 1e-4 of it).
+    assert 0.0 < fastest <= limit * (1.0 + 1e-4)
+
+
+def test_the_axis_point_speed_is_the_fastest_capsule_end() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q, qd = rng.uniform(-2, 2, 6), rng.uniform(-2, 2, 6)
+        ends = np.linalg.norm(capsule_end_velocities(ARM, q, qd), axis=-1).max()
+        assert kinematics.axis_point_speed_m_s(ARM, q, qd) == pytest.approx(ends, abs=1e-12)
 
 
 def test_speed_towards_is_the_largest_end_component() -> None:

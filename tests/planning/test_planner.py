@@ -160,14 +160,16 @@ def test_ssm_speed_keeps_every_link_within_its_allowance(separation: float) -> N
     assert speed >= min(allowed / 3.0, 0.25 * 0.99)
 
 
-def test_ssm_directional_term_in_the_planner() -> None:
-    planner = make("ssm")
-    # The person to the side, 1.0 m: moving towards the goal (-x) brings no point of the
-    # arm much nearer, so the fraction is higher than head-on.
-    head_on = planner.step(person_at((-1.0, 0.0, 0.0), 1.0), state_at_tcp(TCP), 0.0)
-    side = make("ssm").step(person_at((0.0, 1.0, 0.0), 1.0), state_at_tcp(TCP), 0.0)
-    behind = make("ssm").step(person_at((1.0, 0.0, 0.0), 1.0), state_at_tcp(TCP), 0.0)
-    assert 0.0 < head_on.speed_fraction < side.speed_fraction <= behind.speed_fraction == 1.0
+def test_ssm_fraction_is_the_allowance_over_the_cap_in_any_direction() -> None:
+    """The controller holds every axis point within fraction x cap whatever the motion, so
+    the fraction is the tightest link's allowance over the 250 mm/s cap, the same for a
+    person ahead, beside or behind."""
+    fractions = []
+    for offset in ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)):
+        cmd = make("ssm").step(person_at(offset, 1.0), state_at_tcp(TCP), 0.0)
+        assert cmd.speed_fraction == pytest.approx(cmd.numbers["allowed_speed_m_s"] / 0.25)
+        fractions.append(cmd.speed_fraction)
+    assert fractions[0] == fractions[1] == fractions[2] < 1.0
 
 
 def test_ssm_stops_only_where_even_rest_is_too_close() -> None:

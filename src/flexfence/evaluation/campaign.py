@@ -37,6 +37,7 @@ from flexfence.evaluation.metrics import (
     StepView,
     WorkGoals,
     compute_metrics,
+    progress_per_min,
 )
 from flexfence.runtime.components import work_routine
 from flexfence.sim.scenario import Scenario
@@ -163,10 +164,14 @@ def evaluate_scenario(
     cell_data: CellData = NO_CELL_DATA,
     baseline_progress_per_min: float | None = None,
     relative_to_empty: bool = False,
+    relative_to_oracle: bool = False,
     separation: SeparationModel | None = None,
     keep_trace: bool = False,
 ) -> RunMetrics:
     """Run ``scenario`` under ``mode`` and ``robot_method`` in lock-step and measure it.
+
+    ``relative_to_oracle`` also runs the oracle (:func:`~flexfence.evaluation.oracle.run_oracle`:
+    SSM on the true separation, the cell's throughput limit) and sets ``oracle_relative``.
 
     ``seed`` defaults to the scenario's, ``seconds`` to its ``duration_s``.
     ``relative_to_empty`` also runs :func:`empty_baseline` (the same robot routine,
@@ -210,13 +215,30 @@ def evaluate_scenario(
         calibration=cell_data.calibration,
         **extra,
     )
-    return compute_metrics(
+    metrics = compute_metrics(
         steps,
         baseline_progress_per_min=baseline_progress_per_min,
         goals=work_goals(config, scenario),
         separation=separation,
         keep_trace=keep_trace,
     )
+    if relative_to_oracle:
+        limit = oracle_progress_per_min(scenario, config, seed=seed, seconds=duration)
+        if limit > 0:
+            metrics = replace(metrics, oracle_relative=metrics.progress_per_min / limit)
+    return metrics
+
+
+def oracle_progress_per_min(
+    scenario: Scenario, config: CellConfig, *, seed: int | None, seconds: float
+) -> float:
+    """``progress_per_min`` of the oracle run (:mod:`flexfence.evaluation.oracle`)."""
+    from flexfence.evaluation.oracle import run_oracle
+
+    steps = run_oracle(
+        scenario, config, seed=scenario.seed if seed is None else seed, seconds=seconds
+    )
+    return progress_per_min(steps, work_goals(config, scenario))
 
 
 def empty_baseline(

@@ -59,7 +59,7 @@ class RegionsView(Protocol):
 
 
 class StepView(Protocol):
-    """The parts of a ``LockstepStep`` the metrics read (HELPERS.md, lock-step runner).
+    """The parts of a ``LockstepStep`` the metrics read (the lock-step runner).
 
     ``result`` is None for a dropped frame; ``command`` None means the planner gave
     nothing this frame, so the previous command stays in force.
@@ -227,6 +227,9 @@ class RunMetrics:
     progress_goals: goals reached plus the fraction (0..1) of the leg under way at the end, so
         that a short run still measures its work; progress_per_min: per simulated minute.
     goals_per_min_relative: ``progress_per_min`` over the empty-cell run's (None without it).
+    oracle_relative: ``progress_per_min`` over that of the oracle run of the same scenario
+        (:mod:`flexfence.evaluation.oracle`: SSM on the true separation), None without it;
+        JSON ``progress_relative_to_oracle``.
     person_frames: (frame, person) pairs with the person visible (at least
         ``PERSON_VISIBLE_MIN_PX`` truth-label pixels in the frame's camera);
         person_frames_detected: of them with object regions covering at least
@@ -261,6 +264,7 @@ class RunMetrics:
     person_frames: int
     person_frames_detected: int
     phantom_region_frames: int
+    oracle_relative: float | None = None
     trace: RunTrace | None = field(default=None, compare=False, repr=False)
 
     def as_json(self) -> dict[str, object]:
@@ -302,7 +306,28 @@ class RunMetrics:
             "person_frames": self.person_frames,
             "person_frames_detected": self.person_frames_detected,
             "phantom_region_frames": self.phantom_region_frames,
+            "progress_relative_to_oracle": self.oracle_relative,
         }
+
+
+def _goals_passed(steps: Sequence[StepView], goals: WorkGoals | None) -> tuple[int, float]:
+    """Goals the true TCP passed and the fraction of the leg under way (the runner's count
+    without ``goals``)."""
+    if goals is None:
+        return int(steps[-1].goals_reached), 0.0
+    tcp = np.array([s.robot_truth.T_base_tcp[:3, 3] for s in steps], dtype=float)
+    return count_goals(tcp, goals)
+
+
+def progress_per_min(steps: Sequence[StepView], goals: WorkGoals | None) -> float:
+    """``progress_per_min`` of a run's steps alone (as :func:`compute_metrics` counts it), for
+    runs whose results are no perception's (the oracle)."""
+    steps = list(steps)
+    if not steps:
+        raise ValueError("a run needs at least one step")
+    seconds = float(_durations_s([s.t_s for s in steps]).sum())
+    passed, fraction = _goals_passed(steps, goals)
+    return (passed + fraction) / seconds * 60.0 if seconds > 0 else 0.0
 
 
 # --- geometry helpers ---------------------------------------------------------------------
@@ -610,11 +635,7 @@ def compute_metrics(
 
     seconds = float(dt.sum())
     runner_goals = int(steps[-1].goals_reached)
-    if goals is None:
-        passed, fraction = runner_goals, 0.0
-    else:
-        tcp = np.array([s.robot_truth.T_base_tcp[:3, 3] for s in steps], dtype=float)
-        passed, fraction = count_goals(tcp, goals)
+    passed, fraction = _goals_passed(steps, goals)
     goals_per_min = passed / seconds * 60.0 if seconds > 0 else 0.0
     progress = passed + fraction
     progress_per_min = progress / seconds * 60.0 if seconds > 0 else 0.0

@@ -41,15 +41,7 @@ from flexfence.planning.command import Command
 from flexfence.planning.evasion import BorderlineProjector, EvasionPlan, plan_evasion
 from flexfence.planning.inputs import PerceptionView
 from flexfence.planning.latch import ContactLatch
-from flexfence.planning.link_speed import (
-    SpeedModel,
-    joint_contributions,
-    joint_senses,
-    joint_speed_limits,
-    shares_towards,
-    speed_towards,
-    velocities,
-)
+from flexfence.planning.link_speed import SpeedModel, capsule_end_velocities, speed_towards
 from flexfence.planning.routine import WorkRoutine, goal_distance_m
 from flexfence.planning.speed import pixel_speed_fraction
 from flexfence.planning.ssm import (
@@ -74,10 +66,6 @@ _NEEDS_CALIBRATION = frozenset({"static-zones", "ssm", "evasion", "combined"})
 #: Capsules of fixed parts (the base): no moving hazard (ISO/TS 15066 5.5.4.2.3).
 _FIXED = frozenset({"base"})
 _MOVING = tuple(k for k, name in enumerate(kinematics.CAPSULE_NAMES) if name not in _FIXED)
-
-
-def _command_key(goal: FloatArray, mode: str, fraction: float) -> tuple[bytes, str, float]:
-    return np.round(goal, 9).tobytes(), mode, round(min(1.0, fraction), 6)
 
 
 def cell_reaction_time_s(config: CellConfig) -> float:
@@ -238,8 +226,6 @@ class Planner:
             self.routine_problem = self._goals_beyond_margin(calibration)
             if self.routine_problem is not None:
                 log.warning("%s", self.routine_problem)
-        self._goal_q: tuple[bytes, FloatArray | None] | None = None
-        self._sent: tuple[tuple[bytes, str, float], FloatArray] | None = None
         self.stopping_envelope: StoppingEnvelope | None = None
         self.last_plan: EvasionPlan | None = None
         self._held: _Demand | None = None
@@ -280,18 +266,7 @@ class Planner:
         except Exception as exc:  # a safety function answers a fault with a stop
             log.exception("planner fault")
             command = self._emit(now_s, _Demand(now_s, 0.0, f"planner fault: {exc}"), None, "PTP")
-        self._note_sent(command, state)
         return command
-
-    def _note_sent(self, command: Command, state: RobotState | None) -> None:
-        """Remember where the controller plans the commanded move from: it replans (from
-        where the robot is) whenever goal, mode or speed change, else keeps its plan."""
-        if command.stop or command.goal is None or state is None:
-            self._sent = None
-            return
-        key = _command_key(command.goal, command.mode, command.speed_fraction)
-        if self._sent is None or self._sent[0] != key:
-            self._sent = (key, np.asarray(state.q_rad, np.float64).copy())
 
     def _step(
         self, result: PerceptionView | None, state: RobotState | None, now_s: float
@@ -575,14 +550,6 @@ class Planner:
         p = self.params
         return separation >= protective_separation_m(0.0, p, p.human_speed_at(separation))
 
-    def _goal_joints(self, goal: FloatArray, q: FloatArray) -> FloatArray | None:
-        """Joint angles the controller will move to for ``goal`` (its nearest solution),
-        kept while the goal stays the same (the inverse costs a third of a millisecond)."""
-        key = np.round(goal, 9).tobytes()
-        if self._goal_q is None or self._goal_q[0] != key:
-            self._goal_q = (key, kinematics.nearest_solution(self.arm, goal, q))
-        return self._goal_q[1]
-
     def _ssm(
         self,
         result: PerceptionView,
@@ -594,12 +561,14 @@ class Planner:
         """Speed and separation monitoring per link (ISO/TS 15066 5.5.4.2.3).
 
         For every moving link k with separation d_k: the largest speed towards the
-        person that keeps S_p(v) <= d_k; the link's speed towards the person at a
-        fraction f is at most that of its end points in the commanded motion
-        (:mod:`flexfence.planning.link_speed`), so f is the largest fraction that
-        keeps every link within its allowance. A stop only where even a robot at
-        rest is too close (S_p(0) > d_k), or where the creep speed is too fast.
+        person that keeps S_p(v) <= d_k. The controller holds every axis point of the
+        arm within the speed fraction times its cap (:mod:`flexfence.planning.link_speed`),
+        so the fraction is the smallest allowance over the links divided by the cap. A
+        stop only where even a robot at rest is too close (S_p(0) > d_k), or where the
+        creep speed would be too fast. ``goal`` and ``move`` (the commanded motion) do not
+        change the bound: it holds for any motion.
         """
+        del goal, move
         if result.model_mismatch:
             return _Demand(now_s, 0.0, "robot model mismatch: the separation is unreliable")
         separation = float(result.separation_m)
@@ -609,108 +578,59 @@ class Planner:
                 return _Demand(now_s, 0.0, "objects seen but no separation measured")
             return _Demand(now_s, 1.0, "no object")
         p = self.params
-        model = self.speed_model
-        q = np.asarray(state.q_rad, np.float64)
-        q_goal = self._goal_joints(goal, q)
-        if q_goal is None:
-            return _Demand(now_s, 0.0, "goal unreachable: no joint solution for the speed check")
-        shares = joint_contributions(self.arm, q)
-        # LINEAR moves follow the line's joint path: the senses of the step hold too.
-        senses = joint_senses(q, q_goal, state.qd_rad_s)
-        robot_points = np.asarray(result.link_robot_point_m, np.float64).tolist()
-        object_points = np.asarray(result.link_object_point_m, np.float64).tolist()
-        near: list[tuple[int, float, float, tuple[float, float, float] | None]] = []
-        for k in _MOVING:  # plain floats: a handful of 3-vectors every cycle
+        binding: tuple[int, float, float] | None = None  # k, d, allowed
+        for k in _MOVING:
             d = float(links[k])
             if not math.isfinite(d):
                 continue
-            (rx, ry, rz), (ox, oy, oz) = robot_points[k], object_points[k]
-            lx, ly, lz = ox - rx, oy - ry, oz - rz
-            length = math.sqrt(lx * lx + ly * ly + lz * lz)
-            direction = None
-            if math.isfinite(length) and length > 1e-9:
-                direction = (lx / length, ly / length, lz / length)
             v_h = p.human_speed_at(d)
             allowed = max_robot_speed_m_s(d, p, v_h)
             if allowed < 0.0:
                 s_p = protective_separation_m(0.0, p, v_h)
-                name = kinematics.CAPSULE_NAMES[k]
                 return _Demand(
                     now_s,
                     0.0,
-                    f"{name} separation {d:.3f} m below S_p {s_p:.3f} m at rest",
+                    f"{kinematics.CAPSULE_NAMES[k]} separation {d:.3f} m below S_p {s_p:.3f} m "
+                    "at rest",
                     {"separation_m": separation, "link_separation_m": d, "s_p_m": s_p},
                 )
-            near.append((k, d, allowed, direction))
-        if not near:
+            if binding is None or allowed < binding[2]:
+                binding = (k, d, allowed)
+        if binding is None:
             return _Demand(now_s, 1.0, "no object")
-
-        # Per near link and end, what each joint adds towards the person at worst (n, 2, 6).
-        index = [k for k, _d, _a, _u in near]
-        directions = np.array([(0.0, 0.0, 0.0) if u is None else u for _k, _d, _a, u in near])
-        towards = shares_towards(shares[index], directions, senses)
-        unknown = [j for j, (_k, _d, _a, u) in enumerate(near) if u is None]
-        if unknown:  # no direction known: the full speed, the worst case
-            towards[unknown] = shares_towards(shares[[index[j] for j in unknown]], None)
-        allowances = np.array([allowed for _k, _d, allowed, _u in near])
-        goal_key = np.round(goal, 9).tobytes()
-
-        def excess(fraction: float) -> float:
-            """The largest bound / allowance of the near links at ``fraction`` (<= 1: safe)."""
-            sent = self._sent
-            start = None
-            if sent is not None and sent[0] == (goal_key, move, round(min(1.0, fraction), 6)):
-                start = sent[1]  # the controller keeps the move it planned from there
-            limits = joint_speed_limits(
-                self.arm, q, q_goal, move, fraction, model, start, contributions=shares
-            )
-            bounds = (towards @ limits).max(axis=1)
-            with np.errstate(divide="ignore"):
-                return float(np.max(bounds / allowances))
-
-        # The largest fraction whose joint limits keep every link within its allowance. The
-        # bound grows with the fraction, nearly in proportion: a few rescalings from 1 find
-        # it; where they do not settle, a bisection between the creep fraction and them.
-        creep = model.creep_fraction
-        fraction = 1.0
-        ratio = excess(fraction)
-        for _ in range(3):
-            if ratio <= 1.0:
-                break
-            fraction = max(fraction / ratio * (1.0 - 1e-9), creep)
-            ratio = excess(fraction)
-        if ratio > 1.0:
-            if excess(creep) > 1.0:
-                return _Demand(
-                    now_s,
-                    0.0,
-                    f"separation {separation:.3f} m: even the creep speed is too fast",
-                    {"separation_m": separation},
-                )
-            low, high = creep, fraction
-            for _ in range(12):
-                middle = 0.5 * (low + high)
-                if excess(middle) <= 1.0:
-                    low = middle
-                else:
-                    high = middle
-            fraction = low
-        k, d, allowed, u = min(near, key=lambda item: item[2])  # the tightest allowance
-        now_v = velocities(shares[k : k + 1], state.qd_rad_s)[0]
-        v_now = speed_towards(now_v, None if u is None else np.array(u))
-        binding = (k, d, allowed, protective_separation_m(v_now, p, p.human_speed_at(d)), v_now)
-        k, d, allowed, s_p_now, v_now = binding
+        k, d, allowed = binding
+        name = kinematics.CAPSULE_NAMES[k]
+        fraction = self.speed_model.fraction_for(allowed)
+        v_now = self._speed_towards(state, k, result)  # for the figures
+        v_h = p.human_speed_at(d)
         numbers = {
             "separation_m": separation,
             "link_separation_m": d,
-            "s_p_m": s_p_now,
+            "s_p_m": protective_separation_m(v_now, p, v_h),
             "speed_towards_m_s": v_now,
             "allowed_speed_m_s": allowed,
         }
+        if fraction is None:
+            return _Demand(
+                now_s,
+                0.0,
+                f"{name} separation {d:.3f} m: even the creep speed is too fast",
+                numbers,
+            )
+        s_p0 = protective_separation_m(0.0, p, v_h)
         return _Demand(
             now_s,
             fraction,
-            f"{kinematics.CAPSULE_NAMES[k]} separation {d:.3f} m, S_p {s_p_now:.3f} m: "
-            f"{allowed:.3f} m/s towards the person allowed",
+            f"{name} separation {d:.3f} m, S_p at rest {s_p0:.3f} m: {allowed:.3f} m/s allowed",
             numbers,
         )
+
+    def _speed_towards(self, state: RobotState, k: int, result: PerceptionView) -> float:
+        """Speed (m/s) of link ``k``'s axis ends towards its nearest object now."""
+        line = np.asarray(result.link_object_point_m[k], np.float64) - np.asarray(
+            result.link_robot_point_m[k], np.float64
+        )
+        length = float(np.linalg.norm(line))
+        direction = line / length if math.isfinite(length) and length > 1e-9 else None
+        ends = capsule_end_velocities(self.arm, state.q_rad, state.qd_rad_s)[k]
+        return speed_towards(ends, direction)

@@ -327,6 +327,50 @@ def _tcp_speed(arm: ArmModel, q: FloatArray, qd: FloatArray) -> float:
     return math.hypot(*_tcp_velocity(frames, tcp, qd.tolist()))
 
 
+def _axis_point_speed(arm: ArmModel, q: FloatArray, qd: FloatArray) -> float:
+    """Largest speed (m/s) of the capsules' axis end points (:func:`capsule_axes`) at ``q``
+    (rad) for ``qd`` (rad/s); unchecked, as :func:`_tcp_speed`.
+
+    The end points are the frame origins 1 to 4 and 6 and the TCP (the base and the
+    shoulder's foot stand on axis 1); origin ``i`` moves with joints 1 to ``i``:
+    ``sum_j qd_j z_j x (o_i - o_j)``. A capsule's distance to any point changes no
+    faster than its axis points move (its surface turns about its axis unchanged), and
+    they move no faster than the faster of its two ends, so this bounds how fast any
+    part of the robot approaches anything.
+    """
+    frames = _chain_frames(arm._chain, q.tolist())
+    rates = qd.tolist()
+    points = [(f[3], f[7], f[11]) for f in frames[1:5]]
+    points.append((frames[6][3], frames[6][7], frames[6][11]))
+    points.append(_tcp_point(arm._chain, frames[N_AXES]))
+    movers = (1, 2, 3, 4, 6, 6)
+    best = 0.0
+    for (px, py, pz), n in zip(points, movers, strict=True):
+        vx = vy = vz = 0.0
+        for w, frame in zip(rates[:n], frames[:n], strict=True):
+            zx, zy, zz = frame[2], frame[6], frame[10]
+            dx, dy, dz = px - frame[3], py - frame[7], pz - frame[11]
+            vx += w * (zy * dz - zz * dy)
+            vy += w * (zz * dx - zx * dz)
+            vz += w * (zx * dy - zy * dx)
+        speed = vx * vx + vy * vy + vz * vz
+        if speed > best:
+            best = speed
+    return math.sqrt(best)
+
+
+def axis_point_speed_m_s(arm: ArmModel, q_rad: ArrayLike, qd_rad_s: ArrayLike) -> float:
+    """Largest speed (m/s) of any capsule axis end point at ``q_rad`` (6,) rad moving at
+    ``qd_rad_s`` (6,) rad/s: the speed the controller's cap holds (docs/protocol.md).
+
+    >>> arm = default_arm()
+    >>> tcp = tcp_speed_m_s(arm, np.zeros(6), [0.5, 0, 0, 0, 0, 0])
+    >>> axis_point_speed_m_s(arm, np.zeros(6), [0.5, 0, 0, 0, 0, 0]) >= tcp
+    True
+    """
+    return _axis_point_speed(arm, _as_q(q_rad), _as_q(qd_rad_s, "qd_rad_s"))
+
+
 def _tcp_pose_and_speed(arm: ArmModel, q: FloatArray, qd: FloatArray) -> tuple[FloatArray, float]:
     """``T_base_tcp`` (4, 4) and the TCP speed (m/s); unchecked as :func:`_tcp_speed`."""
     frames = _chain_frames(arm._chain, q.tolist())

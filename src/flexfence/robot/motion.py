@@ -13,8 +13,12 @@ arrive at any moment of a motion:
   :func:`flexfence.robot.kinematics.plan_linear` (interpolated inverse
   kinematics) and a one-dimensional tracker runs along it at the commanded TCP
   speed, slowed down wherever a joint would exceed its speed limit.
-* **TCP cap** -- in both modes the TCP speed never exceeds 250 mm/s in the
-  reduced-speed mode (Thesis 3.3), or the robot's maximum (4 m/s, Thesis 3.1).
+* **Speed cap** -- in both modes no point of the arm (no end point of its capsules'
+  axes: joints, wrist, flange, TCP; :func:`flexfence.robot.kinematics.axis_point_speed_m_s`)
+  moves faster than the speed fraction times the cap: 250 mm/s in the reduced-speed
+  mode (Thesis 3.3), or the robot's maximum (4 m/s, Thesis 3.1). So a speed fraction is
+  a Cartesian speed limit of the whole arm, as a safety controller's speed monitoring
+  of the robot's points (ISO/TS 15066 5.5.4: ``v_r`` is the speed of any robot part).
 * **Stop** -- after the controller's reaction time (20 ms, Thesis 6.3) every
   joint ramps down together, on path, within the configured stopping time
   (from full speed) and stopping distance.
@@ -346,10 +350,17 @@ class MotionCore:
 
     @property
     def tcp_cap_m_s(self) -> float:
+        """The cap (m/s) at fraction 1: reduced-speed mode's 250 mm/s, else the maximum."""
         cap = self.config.max_tcp_speed_mm_s
         if self._reduced:
             cap = min(cap, self.config.reduced_tcp_speed_mm_s)
         return cap / 1000.0
+
+    @property
+    def point_cap_m_s(self) -> float:
+        """The speed (m/s) no axis point of the arm exceeds in the current motion: the
+        motion's speed fraction (at least the creep fraction) times the cap."""
+        return self._speed * self.tcp_cap_m_s
 
     def _snapshot(self) -> MotionState:
         q = self._q.copy()
@@ -685,8 +696,8 @@ class MotionCore:
 
     def _cap(self, q: FloatArray, qd: FloatArray) -> FloatArray:
         # Every substep passes here: the unchecked speed (q, qd are the core's own state).
-        speed = kin._tcp_speed(self.arm, q, qd)
-        cap = self.tcp_cap_m_s
+        speed = kin._axis_point_speed(self.arm, q, qd)
+        cap = self.point_cap_m_s
         if speed > cap:
             return np.asarray(qd * (cap / speed), dtype=np.float64)
         return qd
@@ -720,7 +731,7 @@ class MotionCore:
         dq_du = lin.dq_du(lin.u)
         with np.errstate(divide="ignore"):
             joint_u = float(np.min(np.where(dq_du != 0, self._vmax / np.abs(dq_du), math.inf)))
-        cap_u = self.tcp_cap_m_s / lin.length_m if lin.length_m > 0 else math.inf
+        cap_u = self.point_cap_m_s / lin.length_m if lin.length_m > 0 else math.inf
         v_u = min(lin.v_u, joint_u, cap_u)
         e = np.array([1.0 - lin.u])
         u_dot = _track(
@@ -733,9 +744,9 @@ class MotionCore:
         )[0]
         # Joint speeds along the path tangent; the cap is checked where the step ends.
         u_new = min(1.0, lin.u + u_dot * dt)
-        speed = kin._tcp_speed(self.arm, lin.q_at(u_new), lin.dq_du(u_new) * u_dot)
-        if speed > self.tcp_cap_m_s:
-            u_dot *= self.tcp_cap_m_s / speed
+        speed = kin._axis_point_speed(self.arm, lin.q_at(u_new), lin.dq_du(u_new) * u_dot)
+        if speed > self.point_cap_m_s:
+            u_dot *= self.point_cap_m_s / speed
         u = lin.u + u_dot * dt
         if u >= 1.0 - 1e-12:
             u, u_dot = 1.0, 0.0

@@ -128,6 +128,9 @@ class Lockstep:
 
     Built from the same parts as :func:`run_lockstep`; ``fence``, ``core``,
     ``world`` and ``link`` are open for tests (e.g. ``link.disconnect()``).
+    ``truth_sink``: filled with each frame's ground truth by sequence number, for a
+    perception stand-in that reads it (:mod:`flexfence.evaluation.oracle`); a perception
+    given without backgrounds needs no data files.
     """
 
     def __init__(
@@ -144,6 +147,7 @@ class Lockstep:
         settings: RuntimeSettings | None = None,
         perception: Any = None,
         planner: Any = None,
+        truth_sink: dict[int, GroundTruth] | None = None,
     ) -> None:
         if seconds <= 0:
             raise ValueError(f"seconds must be positive, got {seconds}")
@@ -161,8 +165,10 @@ class Lockstep:
             if calibrations[j] is None:
                 calibrations[j] = truth_calibration(self.world, k)
         backgrounds = _per_camera(background, len(self.camera_indices))
+        # A perception given without backgrounds brings its own (a stand-in of the truth).
+        own_data = perception is not None and background is None
         for j, k in enumerate(self.camera_indices):
-            if backgrounds[j] is None:
+            if backgrounds[j] is None and not own_data:
                 backgrounds[j] = acquire_background_sim(
                     scenario, config, seed=seed, calibration=calibrations[j], camera_index=k
                 )
@@ -175,12 +181,14 @@ class Lockstep:
         core = self.core
         self.world.joint_source = lambda t_s: core.sync(t_s).q_rad
         self.link = InProcessLink(core, self.clock)
-        problems = check_cameras_data_files(
-            [self.world.cameras[k].model for k in self.camera_indices],
-            backgrounds,
-            calibrations,
-            calibration_required=robot_method == "model",
-        )
+        problems = {}
+        if not own_data:
+            problems = check_cameras_data_files(
+                [self.world.cameras[k].model for k in self.camera_indices],
+                backgrounds,
+                calibrations,
+                calibration_required=robot_method == "model",
+            )
         if perception is None and not problems:
             perception = build_cell_perception(
                 config, [b for b in backgrounds if b is not None], calibrations, robot_method
@@ -202,6 +210,7 @@ class Lockstep:
             settings=self.settings,
             problems=problems,
         )
+        self.truth_sink = truth_sink
         self._held: list[LinkCommand] = []
         self.fence.planner.submit = self._held.append
         self.arrivals = 0
@@ -317,6 +326,8 @@ class Lockstep:
                 frame = views[0][1].frame
                 if len(views) > 1:
                     frame = replace(frame, companions=tuple(r.frame for _, r in views[1:]))
+                if self.truth_sink is not None:
+                    self.truth_sink[due.seq] = truth
                 pending = _Pending(due.seq, t, frame, truth, core_state(self.world.arm, state))
                 if not self.camera_running:
                     yield replace(self._dropped(due.seq, t), truth=truth)
