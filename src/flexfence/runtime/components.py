@@ -164,12 +164,13 @@ def make_planner(
 class GoalCounter:
     """Work-routine goals a planner has reached (Thesis 4.4.1), counted from the advances of
     its ``routine.index``; a planner's own ``goals_reached`` wins. :meth:`update` after
-    each planning step."""
+    each planning step; :meth:`progress` adds the share of the leg under way."""
 
     def __init__(self, planner: Any) -> None:
         self.planner = planner
         self._index: int | None = None
         self.count = 0
+        self._leg_start: NDArray[np.float64] | None = None
 
     @property
     def known(self) -> bool:
@@ -188,8 +189,29 @@ class GoalCounter:
         if isinstance(index, int) and goals:
             if self._index is not None and index != self._index:
                 self.count += (index - self._index) % len(goals)
+                self._leg_start = np.asarray(goals[(index - 1) % len(goals)][:3, 3], np.float64)
             self._index = index
         return self.count
+
+    def progress(self, tcp_m: NDArray[np.float64] | None) -> float:
+        """Goals reached plus the share (0..1) of the leg under way: the TCP (3,) m projected
+        onto the segment from the last goal reached (before any: the first TCP seen) to the
+        active goal, as the evaluation counts it (``progress_goals``)."""
+        count = self.update()
+        routine = getattr(self.planner, "routine", None)
+        goals = getattr(routine, "goals", None)
+        index = getattr(routine, "index", None)
+        if tcp_m is None or not goals or not isinstance(index, int):
+            return float(count)
+        tcp = np.asarray(tcp_m, np.float64)
+        if self._leg_start is None:
+            self._leg_start = tcp.copy()
+        leg = np.asarray(goals[index][:3, 3], np.float64) - self._leg_start
+        length_sq = float(leg @ leg)
+        if length_sq <= 1e-12:
+            return float(count)
+        share = float((tcp - self._leg_start) @ leg) / length_sq
+        return count + min(1.0, max(0.0, share))
 
 
 def empty_cell(scenario: Scenario) -> Scenario:

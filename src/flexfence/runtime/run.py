@@ -384,11 +384,14 @@ class LiveRun:
             if event.raised and event.key != SHUTDOWN:
                 reasons[event.key] = reasons.get(event.key, 0) + 1
         goals = self.goals.update() if self.goals.known else None
+        latest = self.fence.link.latest()
+        progress = self.goals.progress(None if latest is None else latest.T_base_tcp[:3, 3])
+        seconds = self.clock.now() - self.started_s
         camera = self.cell.camera
         return {
             "scenario": self.scenario.name,
             "mode": self.mode,
-            "seconds": round(self.clock.now() - self.started_s, 3),
+            "seconds": round(seconds, 3),
             "frames": self.fence.camera.frames,
             "frames_skipped_by_camera": camera.skipped,
             "frames_skipped_by_perception": self.runtime.frames_skipped,
@@ -403,6 +406,9 @@ class LiveRun:
             "contacts": camera.contacts,
             "closest_person_m": None if camera.closest_m == float("inf") else camera.closest_m,
             "goals_reached": goals,
+            "progress_goals": progress,
+            "progress_per_min": progress / seconds * 60.0 if seconds > 0 else 0.0,
+            "goals_relocated": getattr(self.planner, "goals_relocated", 0),
             "goals_sent": self.fence.link.loop.goals_sent,
             "fps": timing["fps"],
             "stage_ms": timing["stage_ms"],
