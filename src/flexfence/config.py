@@ -305,17 +305,25 @@ class PerceptionConfig(_Frozen):
     contact_distance_m: float | None = Field(
         None,
         ge=0.0,
-        description="Model method: a visible object point this near a robot capsule is a "
-        "contact. None: twice the tolerance at the point's distance (point and model each "
-        "err by up to the noise, calibration and timing error) plus contact_margin_m. "
-        "chosen: derived from the tolerance; no thesis figure.",
+        description="Model method: seen contact with the moving robot, latched until an "
+        "operator reset (Thesis 4.4.3). None (default): a visible object point is a contact "
+        "point when it lies within the measured tolerance of a moving link's capsule "
+        "surface: depth_noise_fraction x its distance + calibration_error_m + "
+        "pose_timing_error_s x TCP speed (the robot-pixel tolerance at that point; 3.5-4.5 cm "
+        "in the default cell), closer than which a point cannot be told from the robot's "
+        "surface. The fixed base does not count. A number: instead, every visible point "
+        "this near (m) a moving link's capsule. chosen: the tolerance; no thesis figure.",
     )
-    contact_margin_m: float = Field(
-        0.05,
-        ge=0.0,
-        description="Model method: how far the nearest visible point of a touching object may "
-        "lie from the touch; part of the default contact distance. chosen: about half a "
-        "hand's thickness (a hand is a 45 mm capsule in the simulated body).",
+    separation_horizon_m: float = Field(
+        2.5,
+        gt=0.0,
+        description="Model method: each link's separation (link_separation_m) is exact below "
+        "this distance (m) and reported as inf ('nothing within') at or above it; the "
+        "moving robot's separation_m is exact at any distance. Choose it above the largest "
+        "protective separation the planner can ask for, S_p = v_h (T_r + T_s) + v_max T_r + "
+        "D_s + C + Z_d + Z_r (ISO/TS 15066 5.5.4 with the braking distance at its bound D_s "
+        "and v_max the robot's fastest TCP speed). chosen: 2.5 m; the default cell asks for "
+        "0.95 m at rest and about 1.1 m at 250 mm/s.",
     )
     mixed_pixel_jump_m: float = Field(
         0.5,

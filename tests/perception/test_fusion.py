@@ -16,9 +16,11 @@ from flexfence.perception.background import BackgroundBuilder
 from flexfence.perception.fusion import CameraFusion, FusedResult, fuse_results
 from flexfence.perception.pipeline import PerceptionPipeline, PerceptionResult
 
-# One capsule along x from the origin to 1 m, radius 0.1 m: a point (x, y, 0) with
-# 0 <= x <= 1 lies |y| - 0.1 from its surface.
-ROD = [Capsule(np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.1)]
+# A fixed base (a ball of radius 0.1 m at (0, -2, 0), far from the rest) and one moving
+# link along x from the origin to 1 m, radius 0.1 m: a point (x, y, 0) with 0 <= x <= 1
+# lies |y| - 0.1 from the link's surface.
+BASE = Capsule(np.array([0.0, -2.0, 0.0]), np.array([0.0, -2.0, 0.0]), 0.1, "base")
+ROD = [BASE, Capsule(np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.1, "forearm")]
 
 
 def result(camera_id: str, **fields: object) -> PerceptionResult:
@@ -40,6 +42,9 @@ def result(camera_id: str, **fields: object) -> PerceptionResult:
         distance_bgr=None,
         offset_flagged=False,
         robot_method="model",
+        link_separation_m=np.full(len(ROD), np.inf),
+        link_robot_point_m=np.full((len(ROD), 3), np.nan),
+        link_object_point_m=np.full((len(ROD), 3), np.nan),
     )
     return dataclasses.replace(base, **fields)  # type: ignore[arg-type]
 
@@ -59,7 +64,7 @@ def test_an_other_cameras_visible_point_nearer_than_the_primarys_separation_wins
     side = result("cam1", separation_m=0.0, object_points_m=points((0.5, -0.3, 0.0), (2, 2, 2)))
     fused = fuse_results([primary, side], ROD)
     # 0.3 from the axis, 0.2 from the surface; the side camera's own (shadowed) 0.0 is
-    # not used: only its visible points are.
+    # not used: only its visible points are. (The primary gave no per-link figures.)
     assert fused.separation_m == pytest.approx(0.2, abs=1e-6)
     assert fused.separation_camera_id == "cam1"
     np.testing.assert_allclose(
@@ -231,3 +236,48 @@ def test_the_other_cameras_skip_the_shadowed_separation_but_keep_points_and_cont
     assert a.contact == b.contact and a.contact_points == b.contact_points
     assert math.isnan(b.separation_m) and b.closest_object_point_m is None
     assert b.borderline is None and b.distance_px is None
+
+
+def test_each_link_takes_the_nearest_of_the_primarys_and_the_others_points() -> None:
+    primary = result(
+        "cam0",
+        separation_m=0.5,
+        closest_robot_point_m=np.array([0.5, 0.1, 0.0]),
+        closest_object_point_m=np.array([0.5, 0.6, 0.0]),
+        link_separation_m=np.array([np.inf, 0.5]),
+        link_robot_point_m=np.array([[np.nan] * 3, [0.5, 0.1, 0.0]]),
+        link_object_point_m=np.array([[np.nan] * 3, [0.5, 0.6, 0.0]]),
+    )
+    # One point 0.05 from the base, one 0.2 from the moving link.
+    side = result("cam1", object_points_m=points((0.0, -1.85, 0.0), (0.5, -0.3, 0.0)))
+    fused = fuse_results([primary, side], ROD)
+    np.testing.assert_allclose(fused.link_separation_m, [0.05, 0.2], atol=1e-6)
+    np.testing.assert_allclose(fused.link_object_point_m[0], [0.0, -1.85, 0.0], atol=1e-6)
+    np.testing.assert_allclose(fused.link_robot_point_m[0], [0.0, -1.9, 0.0], atol=1e-6)
+    np.testing.assert_allclose(fused.link_robot_point_m[1], [0.5, -0.1, 0.0], atol=1e-6)
+    # The fixed base is not a moving hazard: the separation is the moving link's.
+    assert fused.separation_m == pytest.approx(0.2, abs=1e-6)
+    assert not fused.link_separation_m.flags.writeable
+
+
+def test_the_fixed_base_alone_near_a_point_leaves_the_moving_separation() -> None:
+    side = result("cam1", object_points_m=points((0.0, -1.88, 0.0)))
+    fused = fuse_results([result("cam0"), side], ROD)
+    assert fused.link_separation_m[0] == pytest.approx(0.02, abs=1e-6)
+    # The point lies 1.88 m beside the link's start, 1.78 from its surface.
+    assert fused.separation_m == pytest.approx(1.78, abs=1e-6)
+
+
+def test_points_at_or_beyond_the_horizon_are_nothing_per_link_but_count_overall() -> None:
+    side = result("cam1", object_points_m=points((0.5, 0.4, 0.0)))  # 0.3 from the link
+    fused = fuse_results([result("cam0"), side], ROD, horizon_m=0.25)
+    assert np.isinf(fused.link_separation_m).all()
+    assert np.isnan(fused.link_robot_point_m).all() and np.isnan(fused.link_object_point_m).all()
+    assert fused.separation_m == pytest.approx(0.3, abs=1e-6)  # exact at any distance
+    near = fuse_results([result("cam0"), side], ROD, horizon_m=0.35)
+    assert near.link_separation_m[1] == pytest.approx(0.3, abs=1e-6)
+
+
+def test_capsules_that_do_not_match_the_results_links_are_refused() -> None:
+    with pytest.raises(ValueError, match="1 capsules for results of 2 links"):
+        fuse_results([result("cam0"), result("cam1")], ROD[1:])

@@ -221,6 +221,33 @@ def test_point_hidden_under_the_capsule_gives_zero_through_the_robots_shadow() -
     assert result.distance_m == 0.0 and result.source == "robot-shadow"
 
 
+def test_the_robots_shadow_holds_every_link_each_pair_on_its_own_surface() -> None:
+    camera = _one_row_camera()
+    base = np.array([0.0, 0.0, 3.0])
+    arm_a, arm_b = np.array([0.3, 0.0, 2.5]), np.array([0.9, 0.0, 2.5])
+    caps = rm.capsules_in_camera([Capsule(base, base, 0.3), Capsule(arm_a, arm_b, 0.1)], np.eye(4))
+    robot_pixel = np.array([camera.width_px // 2])  # on the base
+    depth = float(rm.ray_capsule_distance(camera.unit_rays[0, robot_pixel], base, base, 0.3)[0])
+    result = rm.separation(
+        camera,
+        caps,
+        np.array([robot_pixel[0] - 12]),
+        np.full((1, camera.width_px), 3.9, np.float32),
+        np.full((1, camera.width_px), 4.0, np.float32),
+        hidden_index=robot_pixel,
+        hidden_depth_m=np.array([depth], np.float32),
+        counted=np.array([False, True]),
+    )
+    # The object may fill the robot's shadow, which reaches every link: all at 0, the
+    # moving link too, each pair a point of that link's surface.
+    assert result.link_distance_m.tolist() == [0.0, 0.0]
+    assert result.link_source == ("robot-shadow", "robot-shadow")
+    assert result.distance_m == 0.0
+    gaps = rm.points_capsule_distances(result.link_robot_point_m, caps)
+    assert abs(gaps[0, 0]) < 1e-6 and abs(gaps[1, 1]) < 1e-9  # float32 depth on the base
+    np.testing.assert_array_equal(result.robot_point_m, result.link_robot_point_m[1])
+
+
 def test_no_object_gives_nan() -> None:
     camera = _one_row_camera()
     caps = rm.capsules_in_camera([Capsule(np.zeros(3) + 3, np.zeros(3) + 3, 0.1)], np.eye(4))
@@ -229,6 +256,29 @@ def test_no_object_gives_nan() -> None:
         camera, caps, empty, np.zeros((1, 60), np.float32), np.ones((1, 60), np.float32)
     )
     assert math.isnan(result.distance_m) and result.robot_point_m is None
+    assert result.link_distance_m.tolist() == [np.inf]
+    assert np.isnan(result.link_robot_point_m).all()
+
+
+def test_the_fixed_parts_are_not_counted_in_the_overall_separation() -> None:
+    camera = _one_row_camera()
+    rays = camera.unit_rays[0]
+    # A box's top 0.1 m above a fixed ball, its shadow 0.05 m, a moving link to the side.
+    ball = np.array([0.0, 0.0, 2.5])
+    link_a, link_b = np.array([0.8, 0.0, 2.0]), np.array([0.8, 0.0, 3.0])
+    caps = rm.capsules_in_camera(
+        [Capsule(ball, ball, 0.2), Capsule(link_a, link_b, 0.1)], np.eye(4)
+    )
+    box = np.flatnonzero(np.abs(rays[:, 0] / rays[:, 2]) < 0.02)
+    distance = np.full((1, camera.width_px), np.nan, np.float32)
+    distance[0, box] = (2.2 / rays[box, 2]).astype(np.float32)
+    far = (2.25 / rays[:, 2]).astype(np.float32)[None, :]
+    every = rm.separation(camera, caps, box, distance, far)
+    moving = rm.separation(camera, caps, box, distance, far, counted=np.array([False, True]))
+    np.testing.assert_array_equal(every.link_distance_m, moving.link_distance_m)
+    assert every.distance_m == float(every.link_distance_m[0]) == pytest.approx(0.05, abs=0.002)
+    assert moving.distance_m == float(moving.link_distance_m[1]) > 0.6
+    np.testing.assert_array_equal(moving.robot_point_m, moving.link_robot_point_m[1])
 
 
 def test_segment_closest_points_match_the_scalar_version() -> None:
@@ -242,13 +292,6 @@ def test_segment_closest_points_match_the_scalar_version() -> None:
     expected = [segment_segment_distance(p0[i], p1[i], q0, q1) for i in range(50)]
     np.testing.assert_allclose(dist, expected, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(cp - cq, axis=1), dist, atol=1e-9)
-
-
-def test_seen_contact_counts_points_within_the_distance() -> None:
-    caps = rm.CameraCapsules(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.array([0.1]))
-    points = np.array([[0.5, 0.15, 0.0], [0.5, 0.3, 0.0], [2.0, 0.0, 0.0]])
-    assert rm.seen_contact(points, caps, 0.06) == (True, 1)
-    assert rm.seen_contact(points, caps, 0.04) == (False, 0)
 
 
 def test_segments_to_all_capsules_match_one_at_a_time() -> None:

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from flexfence.frames import CameraModel
 from flexfence.perception import robot_model as rm
+from hypothesis_budget import examples
 
 
 def _random_capsules(rng: np.random.Generator, count: int) -> rm.CameraCapsules:
@@ -66,6 +71,102 @@ def test_windowed_separation_equals_every_pair(seed: int) -> None:
     index = np.flatnonzero(box)
     result = rm.separation(camera, caps, index, distance, far)
     assert result.distance_m == _separation_every_pair(camera, caps, index, distance, far)
+
+
+def _scene(
+    seed: int, invalid_share: float, boxes: int
+) -> tuple[
+    CameraModel, rm.CameraCapsules, NDArray[np.intp], NDArray[np.float32], NDArray[np.float32]
+]:
+    """Random capsules and object boxes (some pixels invalid) in a 40 x 30 camera."""
+    rng = np.random.default_rng(seed)
+    camera = CameraModel.from_fov(40, 30, 60.0, 45.0)
+    caps = _random_capsules(rng, 6)
+    far = rng.uniform(3.8, 4.5, size=camera.shape).astype(np.float32)
+    distance = np.full(camera.shape, np.nan, np.float32)
+    box = np.zeros(camera.shape, bool)
+    for _ in range(boxes):
+        r0, c0 = int(rng.integers(0, 26)), int(rng.integers(0, 34))
+        box[r0 : r0 + int(rng.integers(2, 10)), c0 : c0 + int(rng.integers(2, 12))] = True
+    distance[box] = rng.uniform(1.0, 3.7, size=int(box.sum())).astype(np.float32)
+    distance[box & (rng.random(camera.shape) < invalid_share)] = np.nan
+    return camera, caps, np.flatnonzero(box), distance, far
+
+
+@given(
+    st.integers(0, 10_000),
+    st.sampled_from([0.0, 0.1, 1.0]),
+    st.integers(1, 4),
+    st.floats(0.02, 3.0),
+    st.lists(st.booleans(), min_size=6, max_size=6),
+    st.booleans(),
+)
+@settings(max_examples=examples(60), deadline=None)
+def test_per_capsule_separation_equals_every_pair_below_the_horizon(
+    seed: int,
+    invalid_share: float,
+    boxes: int,
+    within_m: float,
+    counted: list[bool],
+    border: bool,
+) -> None:
+    camera, caps, index, distance, far = _scene(seed, invalid_share, boxes)
+    mask = np.array(counted)
+    edge = np.zeros(camera.shape, bool)
+    edge[0, :] = edge[-1, :] = edge[:, 0] = edge[:, -1] = True
+    whole = np.flatnonzero(edge) if border else None
+    result = rm.separation(
+        camera, caps, index, distance, far, within_m=within_m, counted=mask, whole_ray_index=whole
+    )
+    every = rm.separation_every_pair(camera, caps, index, distance, far, whole_ray_index=whole)
+    # Exact below the horizon, inf ("nothing within") at or above it: never above the truth.
+    assert np.array_equal(result.link_distance_m, np.where(every < within_m, every, np.inf))
+    # The counted capsules' overall distance is exact at any distance.
+    if mask.any():
+        assert result.distance_m == float(every[mask].min())
+    else:
+        assert math.isnan(result.distance_m)
+    # Each link's pair: the robot point on that capsule's surface, at that distance (one
+    # point inside the capsule where they overlap).
+    found = np.isfinite(result.link_distance_m)
+    assert np.isnan(result.link_robot_point_m[~found]).all()
+    for k in np.flatnonzero(found):
+        robot, obj = result.link_robot_point_m[k], result.link_object_point_m[k]
+        one = rm.CameraCapsules(caps.a_m[k : k + 1], caps.b_m[k : k + 1], caps.radius_m[k : k + 1])
+        on_surface = float(rm.points_capsule_distances(robot[None, :], one)[0, 0])
+        if result.link_distance_m[k] > 0.0:
+            assert abs(on_surface) < 1e-9
+        else:
+            assert on_surface < 1e-9 and np.array_equal(robot, obj)
+        assert float(np.linalg.norm(obj - robot)) == pytest.approx(
+            float(result.link_distance_m[k]), abs=1e-9
+        )
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_pruned_pairs_are_fewer_than_every_pair_with_the_same_answer(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    camera, caps, index, distance, far = _scene(50 + seed, 0.1, 12)
+    assert index.size * caps.count > rm._BOUND_PAIRS
+    counted = np.array([False, True, True, True, True, True])
+    calls: list[int] = []
+    pairs = rm.segment_capsule_pairs_distance
+
+    def counting(*args: NDArray[np.float64]) -> NDArray[np.float64]:
+        calls.append(int(args[0].shape[0]))
+        return pairs(*args)
+
+    monkeypatch.setattr(rm, "segment_capsule_pairs_distance", counting)
+    fast = rm.separation(camera, caps, index, distance, far, within_m=2.5, counted=counted)
+    monkeypatch.setattr(rm, "_BOUND_PAIRS", 10**9)  # every pair computed
+    calls_fast = sum(calls)
+    calls.clear()
+    plain = rm.separation(camera, caps, index, distance, far, within_m=2.5, counted=counted)
+    assert calls_fast < sum(calls) == index.size * caps.count
+    assert np.array_equal(fast.link_distance_m, plain.link_distance_m)
+    assert fast.distance_m == plain.distance_m
+    np.testing.assert_allclose(fast.link_robot_point_m, plain.link_robot_point_m, atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", range(8))

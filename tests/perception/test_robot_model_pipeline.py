@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 from flexfence.config import PerceptionConfig
 from flexfence.frames import CameraModel, Frame
 from flexfence.geometry.calibration_file import CalibrationRecord
+from flexfence.geometry.capsules import Capsule, min_capsule_distance
 from flexfence.perception import robot_model as rm
 from flexfence.perception.background import Background, BackgroundBuilder
 from flexfence.perception.pipeline import (
@@ -143,14 +144,13 @@ def test_robot_alone_is_no_object(
     assert result.object_points_m.shape == (0, 3)
 
 
-def test_hand_on_the_arm_is_an_object_in_contact(
+def test_hand_above_the_arm_is_an_object_but_no_contact(
     cell: tuple[CameraModel, CalibrationRecord, NDArray[np.float32]],
 ) -> None:
     pipeline = _pipeline(cell)
     camera, calibration, floor = cell
     frame = _robot_frame(camera, calibration, floor, Q_WORK)
     T_camera_robot = np.linalg.inv(calibration.T_robot_camera)
-    caps = rm.capsules_in_camera(link_capsules(default_arm(), Q_WORK), T_camera_robot)
     forearm = rm.capsules_in_camera([link_capsules(default_arm(), Q_WORK)[3]], T_camera_robot)
     on_forearm = np.isfinite(rm.render_depth(camera, forearm).depth_m)
     rows, cols = np.nonzero(on_forearm)
@@ -164,34 +164,81 @@ def test_hand_on_the_arm_is_an_object_in_contact(
     objects = np.isin(result.regions, result.object_regions)
     # Every object pixel is the hand; the forearm's outline ring may keep a few of its pixels.
     assert not (objects & ~hand).any() and objects.sum() >= 0.6 * hand.sum()
-    assert result.contact and result.contact_points >= 3
+    # 10 cm off the surface, beyond the tolerance (about 4.4 cm at 3.4 m): no contact.
+    assert not result.contact and result.contact_points == 0
     # The hand's shadow reaches the arm: separation 0, never more than the truth.
-    assert result.separation_m == 0.0
-    points = result.object_points_m.astype(np.float64)
-    distance = rm.points_capsules_distance(
-        points, rm.capsules_in_camera(link_capsules(default_arm(), Q_WORK), np.eye(4))
-    )
-    assert np.all(distance < 0.12)
-    del caps
+    assert result.separation_m == 0.0 and result.link_separation_m[3] == 0.0
 
 
-def test_person_beside_the_arm_away_from_it_is_no_contact(
+def _with_body(
+    camera: CameraModel,
+    calibration: CalibrationRecord,
+    frame: NDArray[np.float32],
+    body: Capsule,
+) -> NDArray[np.float32]:
+    """``frame`` with ``body`` (robot base frame) rendered in front of what it hides."""
+    T_camera_robot = np.linalg.inv(calibration.T_robot_camera)
+    depth = rm.render_depth(camera, rm.capsules_in_camera([body], T_camera_robot)).depth_m
+    return np.minimum(frame, depth).astype(np.float32)
+
+
+def _beside(capsule: Capsule, gap_m: float, radius_m: float) -> Capsule:
+    """A body part of ``radius_m`` along ``capsule``'s middle half, ``gap_m`` from its side."""
+    axis = capsule.b_m - capsule.a_m
+    side = np.cross(axis, np.array([0.0, 0.0, 1.0]))
+    side /= np.linalg.norm(side)
+    offset = side * (capsule.radius_m + gap_m + radius_m)
+    return Capsule(capsule.a_m + 0.25 * axis + offset, capsule.a_m + 0.75 * axis + offset, radius_m)
+
+
+@pytest.mark.parametrize(("gap_m", "contact"), [(0.005, True), (0.08, False)])
+def test_a_forearm_touching_the_arms_side_is_a_contact_one_a_hand_off_is_not(
+    cell: tuple[CameraModel, CalibrationRecord, NDArray[np.float32]],
+    gap_m: float,
+    contact: bool,
+) -> None:
+    camera, calibration, floor = cell
+    pipeline = _pipeline(cell)
+    robot = link_capsules(default_arm(), Q_WORK)
+    arm = _beside(robot[3], gap_m, 0.05)  # a person's forearm beside the robot's
+    frame = _with_body(camera, calibration, _robot_frame(camera, calibration, floor, Q_WORK), arm)
+    result = _process(pipeline, frame, Q_WORK)
+    assert result.object_count >= 1
+    assert result.contact is contact
+    if contact:
+        assert result.contact_points >= 3
+    else:
+        # The former default (twice the tolerance plus 5 cm, about 0.14 m) latched here.
+        assert result.contact_points == 0
+        assert _process(_pipeline(cell, contact_distance_m=0.14), frame, Q_WORK).contact
+
+
+def test_a_person_at_the_fixed_base_is_no_moving_hazard(
     cell: tuple[CameraModel, CalibrationRecord, NDArray[np.float32]],
 ) -> None:
-    pipeline = _pipeline(cell)
     camera, calibration, floor = cell
-    frame = _robot_frame(camera, calibration, floor, Q_WORK)
-    robot = np.isfinite(frame) & (frame < floor - 0.01)
-    person = np.zeros(camera.shape, bool)
-    person[5:20, 5:20] = True
-    assert not (person & robot).any()
-    frame = np.where(person, frame - 1.5, frame).astype(np.float32)
-    result = _process(pipeline, frame, Q_WORK)
+    q = Q_WORK.copy()
+    q[0] = 1.2  # the arm turned away, to the left
+    robot = link_capsules(default_arm(), q)
+    # A crouching body beside the base's front right, 5 cm off it (0.12 m from the column:
+    # whatever touches the base is near the column, 7 cm narrower).
+    body = Capsule(np.array([0.405, -0.2, 0.15]), np.array([0.405, -0.2, 0.5]), 0.15)
+    truth = np.array([min_capsule_distance([c], [body]) for c in robot])
+    assert 0.04 < truth[0] < 0.06 and truth[1:].min() > 0.1
+    frame = _with_body(camera, calibration, _robot_frame(camera, calibration, floor, q), body)
+    result = _process(_pipeline(cell), frame, q)
     assert result.object_count == 1 and not result.contact
-    assert result.separation_m > 0.3
-    assert result.closest_robot_point_m is not None and result.closest_object_point_m is not None
-    gap = float(np.linalg.norm(result.closest_robot_point_m - result.closest_object_point_m))
-    assert gap == pytest.approx(result.separation_m, abs=1e-6)
+    # The separation is the moving links' (the base's own is near 0); a link's figure
+    # exceeds its true distance by at most the pixels' spacing (2.3 cm at 4 m here).
+    assert result.link_separation_m[0] < 0.06
+    moving = result.link_separation_m[1:]
+    assert result.separation_m == float(moving.min()) > 0.09
+    assert np.all(moving <= truth[1:] + 0.025)
+    k = 1 + int(np.argmin(moving))
+    np.testing.assert_array_equal(result.closest_robot_point_m, result.link_robot_point_m[k])
+    assert float(
+        np.linalg.norm(result.link_robot_point_m[k] - result.link_object_point_m[k])
+    ) == pytest.approx(result.separation_m, abs=1e-6)
 
 
 def test_wrong_pose_is_a_model_mismatch(
@@ -244,3 +291,7 @@ def test_thesis_method_fills_the_new_fields(
     assert result.model_mismatch_px == 0 and not result.model_mismatch
     assert result.contact == result.collision
     assert result.invalid_fraction == 0.0
+    # No model of the links: each gets the metric distance to the whole robot, no pairs.
+    assert result.link_separation_m.shape == (6,)
+    assert np.all(result.link_separation_m == result.separation_m) and result.separation_m > 0
+    assert np.isnan(result.link_robot_point_m).all()

@@ -10,7 +10,10 @@ For one scenario, both methods see the same rendered frames:
   the virtual base where the true pose projects the base.
 
 Per frame and person the ground truth gives the visible pixels (label image)
-and the true capsule separation. The figures:
+and the true capsule separation from the robot's moving links (the fixed base,
+``robot.kinematics.FIXED_CAPSULES``, is an obstacle, not a moving hazard: the
+model method neither counts it in the separation nor flags a contact with it).
+The figures:
 
 - ``found``: of the frames in which a person shows at least ``min_visible_px``
   pixels, those in which object regions cover at least ``found_fraction`` of
@@ -47,7 +50,7 @@ from flexfence.perception.pipeline import (
     Stages,
     background_exclusion,
 )
-from flexfence.robot.kinematics import forward
+from flexfence.robot.kinematics import FIXED_CAPSULES, forward
 from flexfence.robot.state import RobotState
 from flexfence.sim.scenario import Scenario
 from flexfence.sim.scene import LABEL_PERSON_FIRST
@@ -237,10 +240,9 @@ def run_scenario(
         renders, truth = world.render(t, i)
         frame = renders[0].frame
         labels = renders[0].labels
+        moving = [c for c in truth.robot if c.name not in FIXED_CAPSULES]
         distances = [
-            min_capsule_distance(truth.robot, truth.people[name])
-            if truth.people[name]
-            else math.inf
+            min_capsule_distance(moving, truth.people[name]) if truth.people[name] else math.inf
             for name in names
         ]
         visible = [int((labels == LABEL_PERSON_FIRST + k).sum()) for k in range(len(names))]
@@ -248,7 +250,7 @@ def run_scenario(
         # Boxes are objects too: a contact flagged next to one is no false contact.
         box_min = min(
             (
-                min_capsule_distance(truth.robot, [box.as_capsule(name)])
+                min_capsule_distance(moving, [box.as_capsule(name)])
                 for name, box in truth.objects.items()
             ),
             default=math.inf,

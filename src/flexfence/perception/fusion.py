@@ -12,12 +12,15 @@ combines them for the planner:
   everything that is defined in its image: regions, the pixel distance, the
   reachable-space borderline, the thesis's collision flag;
 * a **contact** seen by any camera is a contact;
-* the **separation** is the primary's conservative separation (its shadows fall
-  nearly straight down, so they are short), lowered by every other camera's
-  *visible* object points: a seen point is occupied space for certain, while
-  the long shadows of an oblique camera would hold the robot back for people
-  who are far away. (Intersecting every camera's unknown space would be
-  tighter still; not built.) It is never larger than the primary's, so it is as
+* the **separation** of each link (``link_separation_m``) is the primary's
+  conservative separation of that link (its shadows fall nearly straight down,
+  so they are short), lowered by every other camera's *visible* object points'
+  distance to that link: a seen point is occupied space for certain, while the
+  long shadows of an oblique camera would hold the robot back for people who
+  are far away. (Intersecting every camera's unknown space would be tighter
+  still; not built.) ``separation_m`` is the smallest over the moving links
+  (the fixed base is not a moving hazard), exact at any distance as the
+  primary's. Neither is ever larger than the primary's, so they are as
   conservative as one camera;
 * a **model mismatch** in any camera stops the robot; its pixels add up;
 * the result's ``timestamp`` is the oldest capture time, so a stale frame of
@@ -42,7 +45,7 @@ from flexfence.frames import Frame
 from flexfence.geometry.capsules import Capsule
 from flexfence.perception import robot_model as rm
 from flexfence.perception.pipeline import PerceptionPipeline, PerceptionResult, Stages
-from flexfence.robot.kinematics import link_capsules
+from flexfence.robot.kinematics import FIXED_CAPSULES, link_capsules
 from flexfence.robot.state import RobotState
 
 OTHER_CAMERA_STAGES = Stages(
@@ -64,15 +67,22 @@ class FusedResult:
     timestamp:
         Oldest capture time of the frames, s.
     contact, contact_points:
-        A contact seen by any camera; the seen points within the contact distance,
+        A contact with the moving robot seen by any camera; the contact points,
         summed over cameras.
     collision:
         The primary's collision flag (Thesis 5.3).
     separation_m:
-        The primary's separation lowered by the other cameras' visible object
-        points, m; NaN when no camera sees an object.
+        The moving links' separation: the primary's lowered by the other cameras'
+        visible object points, m; NaN when no camera sees an object.
     closest_robot_point_m, closest_object_point_m:
         float64 (3,) the pair attaining the separation, robot base frame, or None.
+    link_separation_m:
+        float64 (K,), read-only, per capsule (``CAPSULE_NAMES`` order): the primary's
+        ``link_separation_m`` lowered by the other cameras' visible points, m; exact
+        below the horizon, inf at or above it (nothing within) and without objects.
+    link_robot_point_m, link_object_point_m:
+        float64 (K, 3), read-only, robot base frame: per capsule the pair attaining
+        it; NaN rows where ``link_separation_m`` is inf.
     object_points_m:
         float32 (K, 3) visible object points of every camera, robot base frame.
     model_mismatch, model_mismatch_px:
@@ -91,6 +101,9 @@ class FusedResult:
     separation_m: float
     closest_robot_point_m: NDArray[np.float64] | None
     closest_object_point_m: NDArray[np.float64] | None
+    link_separation_m: NDArray[np.float64]
+    link_robot_point_m: NDArray[np.float64]
+    link_object_point_m: NDArray[np.float64]
     object_points_m: NDArray[np.float32]
     model_mismatch: bool
     model_mismatch_px: int
@@ -114,35 +127,60 @@ class FusedResult:
 
 
 def fuse_results(
-    results: Sequence[PerceptionResult], capsules: Sequence[Capsule] | None = None
+    results: Sequence[PerceptionResult],
+    capsules: Sequence[Capsule] | None = None,
+    *,
+    horizon_m: float = math.inf,
 ) -> FusedResult:
     """Fuse one capture's per-camera results, the primary first (module docstring).
 
-    ``capsules``: the robot's capsules in the robot base frame at the capture time,
-    for the other cameras' visible points (None: only the primary's separation).
+    ``capsules``: the robot's capsules in the robot base frame at the capture time
+    (``link_capsules``, the order of every result's per-link fields), for the other
+    cameras' visible points (None: only the primary's separation). ``horizon_m``: the
+    per-link horizon (``PerceptionConfig.separation_horizon_m``): the other cameras'
+    points at or beyond it do not enter ``link_separation_m``.
     """
     if not results:
         raise ValueError("fuse_results needs at least one camera's result")
+    if not horizon_m > 0.0:
+        raise ValueError(f"horizon_m must be > 0 m, got {horizon_m}")
     primary = results[0]
     separation = float(primary.separation_m)
     robot_point = primary.closest_robot_point_m
     object_point = primary.closest_object_point_m
+    link = np.array(primary.link_separation_m, np.float64)
+    link_robot = np.array(primary.link_robot_point_m, np.float64)
+    link_object = np.array(primary.link_object_point_m, np.float64)
     by: str | None = primary.camera_id if math.isfinite(separation) else None
     if capsules:
+        if len(capsules) != link.shape[0]:
+            raise ValueError(
+                f"{len(capsules)} capsules for results of {link.shape[0]} links; give "
+                "link_capsules at the capture time"
+            )
+        moving = np.array([c.name not in FIXED_CAPSULES for c in capsules])
         # The separation's own distance and closest-point code, in the robot frame.
         stacked = rm.capsules_in_camera(capsules, np.eye(4))
         for other in results[1:]:
             points = np.asarray(other.object_points_m, np.float64).reshape(-1, 3)
             if not len(points):
                 continue
-            gaps = rm.points_capsules_distance(points, stacked)
-            k = int(np.argmin(gaps))
-            gap = max(float(gaps[k]), 0.0)
-            if math.isnan(separation) or gap < separation:
-                separation = gap
-                object_point = points[k].copy()
-                robot_point = rm.closest_surface_point(points[k], stacked)
+            gap, robot_at, object_at = rm.points_nearest_each_capsule(points, stacked)
+            nearer = (gap < link) & (gap < horizon_m)
+            link[nearer] = gap[nearer]
+            link_robot[nearer] = robot_at[nearer]
+            link_object[nearer] = object_at[nearer]
+            counted = np.where(moving, gap, np.inf)
+            k = int(np.argmin(counted))
+            if math.isfinite(float(counted[k])) and (
+                math.isnan(separation) or counted[k] < separation
+            ):
+                separation = float(counted[k])
+                object_point = object_at[k].copy()
+                robot_point = robot_at[k].copy()
                 by = other.camera_id
+    for array in (link, link_robot, link_object):
+        array.setflags(write=False)
     points_all = [np.asarray(r.object_points_m, np.float32).reshape(-1, 3) for r in results]
     return FusedResult(
         results=tuple(results),
@@ -153,6 +191,9 @@ def fuse_results(
         separation_m=separation,
         closest_robot_point_m=robot_point,
         closest_object_point_m=object_point,
+        link_separation_m=link,
+        link_robot_point_m=link_robot,
+        link_object_point_m=link_object,
         object_points_m=np.concatenate(points_all) if len(points_all) > 1 else points_all[0],
         model_mismatch=any(bool(r.model_mismatch) for r in results),
         model_mismatch_px=sum(int(r.model_mismatch_px) for r in results),
@@ -226,4 +267,4 @@ class CameraFusion:
         capsules = None
         if robot_state is not None:
             capsules = link_capsules(self.primary.arm, robot_state.q_rad)
-        return fuse_results(results, capsules)
+        return fuse_results(results, capsules, horizon_m=self.primary.config.separation_horizon_m)

@@ -44,7 +44,13 @@ from flexfence.perception.proximity import (
 )
 from flexfence.perception.reachable import ReachableSpace
 from flexfence.perception.regions import Regions, VirtualBase, find_regions, size_filter
-from flexfence.robot.kinematics import ArmModel, default_arm, link_capsules
+from flexfence.robot.kinematics import (
+    CAPSULE_NAMES,
+    FIXED_CAPSULES,
+    ArmModel,
+    default_arm,
+    link_capsules,
+)
 from flexfence.robot.state import RobotState
 
 #: A mixed pixel lies at least this share of the depth jump from both surfaces (the
@@ -53,6 +59,11 @@ MIXED_PIXEL_MIN_SHARE = 0.1
 
 _EMPTY_POINTS = np.zeros((0, 3), np.float32)
 _EMPTY_POINTS.setflags(write=False)
+
+#: bool (K,) in :data:`~flexfence.robot.kinematics.CAPSULE_NAMES` order: the links that
+#: move (every capsule but :data:`~flexfence.robot.kinematics.FIXED_CAPSULES`).
+MOVING_CAPSULES = np.array([name not in FIXED_CAPSULES for name in CAPSULE_NAMES])
+MOVING_CAPSULES.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -74,6 +85,14 @@ class Stages:
 def _readonly(array: NDArray[np.generic]) -> NDArray[np.generic]:
     array.setflags(write=False)
     return array
+
+
+def _no_link_separation() -> NDArray[np.float64]:
+    return _readonly(np.full(len(CAPSULE_NAMES), np.inf))  # type: ignore[return-value]
+
+
+def _no_link_points() -> NDArray[np.float64]:
+    return _readonly(np.full((len(CAPSULE_NAMES), 3), np.nan))  # type: ignore[return-value]
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,17 +139,34 @@ class PerceptionResult:
         model explains).
     separation_m:
         Robot to objects in metres, NaN without an object. Model: conservative 3-D
-        separation of the capsules from occupied or possibly occupied space (object
-        shadows, the robot's shadow next to an object). Thesis: the metric distance
-        between robot-region and object-region points (Thesis 7.2), NaN without a pair.
+        separation of the *moving* links (every capsule but the fixed base,
+        ``robot.kinematics.FIXED_CAPSULES``) from occupied or possibly occupied space
+        (visible points, object shadows, the robot's shadow next to an object): the
+        smallest of ``link_separation_m`` over the moving links, exact at any distance.
+        Thesis: the metric distance between robot-region and object-region points
+        (Thesis 7.2), NaN without a pair.
     closest_robot_point_m, closest_object_point_m:
         float64 (3,) the pair attaining the separation, robot base frame (model
         method); None otherwise.
+    link_separation_m:
+        float64 (K,), read-only, one entry per capsule of ``link_capsules``
+        (``CAPSULE_NAMES`` order: base, shoulder, upper_arm, forearm, wrist, tool): that
+        capsule's separation in metres from the same space, clamped at 0. Exact below
+        the horizon ``PerceptionConfig.separation_horizon_m``; ``inf`` = nothing within
+        the horizon (and without an object). Never above the capsule's true conservative
+        distance. Thesis method (no model of the robot): every entry the thesis metric
+        distance (a lower bound of every link's), 0 with objects but no distance, inf
+        without objects. ``Stages.separation`` off: as without an object.
+    link_robot_point_m, link_object_point_m:
+        float64 (K, 3), read-only, robot base frame: per capsule the pair attaining its
+        separation (the robot point on that capsule's surface); NaN rows where
+        ``link_separation_m`` is inf, and in the thesis method (it has no pairs).
     contact:
-        Model: visible object points within the contact distance of the capsules.
-        Thesis: its collision flag (Thesis 5.3).
+        Model: at least ``contact_min_points`` visible object points whose measured
+        depth agrees with a *moving* link's surface within the tolerance (Thesis 4.4.3
+        latches it). Thesis: its collision flag (Thesis 5.3).
     contact_points:
-        Number of visible object points within the contact distance (model), 0 otherwise.
+        Number of such visible object points (model), 0 otherwise.
     object_points_m:
         float32 (K, 3) visible object points in the robot base frame; empty without
         a calibration.
@@ -165,6 +201,9 @@ class PerceptionResult:
     separation_m: float = math.nan
     closest_robot_point_m: NDArray[np.float64] | None = None
     closest_object_point_m: NDArray[np.float64] | None = None
+    link_separation_m: NDArray[np.float64] = field(default_factory=_no_link_separation)
+    link_robot_point_m: NDArray[np.float64] = field(default_factory=_no_link_points)
+    link_object_point_m: NDArray[np.float64] = field(default_factory=_no_link_points)
     contact: bool = False
     contact_points: int = 0
     object_points_m: NDArray[np.float32] = field(default_factory=lambda: _EMPTY_POINTS)
@@ -446,6 +485,9 @@ class PerceptionPipeline:
                 separation_m = math.nan if m is None else m
             object_points = self._object_points(distance_m, regions.object_mask)
             robot_mask = regions.robot_mask
+            link_separation = _thesis_link_separation(
+                separation_m, bool(regions.object_ids), self.config.separation_horizon_m
+            )
             t = clock()
         valid_monitored = np.count_nonzero(valid_now & self._monitored)
         invalid_fraction = float(self._monitored_count - valid_monitored) / float(
@@ -461,6 +503,9 @@ class PerceptionPipeline:
                 "separation_m": model_out.separation_m,
                 "closest_robot_point_m": model_out.closest_robot_point_m,
                 "closest_object_point_m": model_out.closest_object_point_m,
+                "link_separation_m": model_out.link_separation_m,
+                "link_robot_point_m": model_out.link_robot_point_m,
+                "link_object_point_m": model_out.link_object_point_m,
                 "contact": model_out.contact,
                 "contact_points": model_out.contact_points,
                 "object_points_m": model_out.object_points_m,
@@ -472,6 +517,7 @@ class PerceptionPipeline:
                 "robot_method": "thesis",
                 "robot_mask": robot_mask,
                 "separation_m": separation_m,
+                "link_separation_m": link_separation,
                 "contact": collision,
                 "object_points_m": object_points,
             }
@@ -508,6 +554,21 @@ class PerceptionPipeline:
             robot_speed_m_s=robot_speed_m_s,
         )
 
+    def _contact_reach(
+        self, tolerance: rm.Tolerance, d_m: NDArray[np.float64]
+    ) -> NDArray[np.floating]:
+        """(N,) metres: how near a moving link a visible point at radial distance ``d_m`` is a
+        contact point (``contact_distance_m``, or the tolerance there).
+
+        A point measured within the tolerance of the modelled surface cannot be told
+        from it: depth noise, calibration and pose timing move point and capsule by up
+        to that much (sideways too: a pixel's return comes from its whole footprint, not
+        from its centre ray alone).
+        """
+        if self.config.contact_distance_m is None:
+            return tolerance.at(d_m)
+        return np.full(d_m.shape, self.config.contact_distance_m, np.float32)
+
     def _object_points(
         self, distance_m: NDArray[np.float32], mask: NDArray[np.bool_]
     ) -> NDArray[np.float32]:
@@ -533,10 +594,11 @@ class PerceptionPipeline:
         t0 = clock()
         assert self.T_camera_robot is not None and self.T_robot_camera is not None
         capsules = rm.capsules_in_camera(link_capsules(self.arm, q_rad), self.T_camera_robot)
+        moving = MOVING_CAPSULES
         if self._static_image is None:
-            # The base (the first capsule) never moves: render it once.
-            self._static_image = rm.render_depth(self.camera, _subset(capsules, slice(0, 1)))
-        image = rm.render_depth(self.camera, _subset(capsules, slice(1, None)), self._static_image)
+            # The fixed capsules (the base) never move: render them once.
+            self._static_image = rm.render_depth(self.camera, _subset(capsules, ~moving))
+        image = rm.render_depth(self.camera, _subset(capsules, moving), self._static_image)
         tolerance = self.tolerance(speed_m_s)
         explained = rm.explain_robot(
             distance_m,
@@ -573,28 +635,36 @@ class PerceptionPipeline:
             np.float64
         )
 
-        # Seen contact: object points within reach that are not mixed pixels of an edge.
+        # Seen contact (Thesis 4.4.3 latches it): object points within the tolerance of a
+        # moving link's surface, that are not mixed pixels of an edge.
         contact, contact_points = False, 0
         per_point: NDArray[np.float64] | None = None
+        contact_caps = _subset(capsules, moving)
+        pixels = np.zeros(0, np.intp)
         if points_cam.shape[0]:
             d_valid = d_obj[valid_obj].astype(np.float64)
-            if cfg.contact_distance_m is None:
-                reach = 2.0 * tolerance.at(d_valid) + cfg.contact_margin_m
-            else:
-                reach = np.full(d_valid.shape, cfg.contact_distance_m, np.float32)
-            # Exact wherever it decides the contact or the separation's upper bound.
-            per_point = rm.near_points_capsule_distances(capsules, points_cam, float(reach.max()))
-            nearest = per_point.min(axis=1)
-            candidates = np.flatnonzero(nearest <= reach)
-            if candidates.size:
-                pixels = object_index[valid_obj][candidates]
-                mixed = _mixed_at(distance_m, pixels, tolerance, cfg.mixed_pixel_jump_m)
-                contact_points = int(np.count_nonzero(~mixed))
-            contact = contact_points >= cfg.contact_min_points
+            reach = self._contact_reach(tolerance, d_valid)
+            # Exact wherever it decides the contact or a link's separation below the horizon.
+            within = max(float(reach.max()), cfg.separation_horizon_m)
+            per_point = rm.near_points_capsule_distances(capsules, points_cam, within)
+            nearest = per_point[:, moving].min(axis=1)
+            pixels = object_index[valid_obj][np.flatnonzero(nearest <= reach)]
+        if object_index.size:
+            # The hand beside the arm in the outline ring, taken for the robot's edge.
+            ring = _ring_continuing_objects(distance_m, robot_mask, image, object_mask, tolerance)
+            if ring.size:
+                d_ring = flat_d[ring].astype(np.float64)
+                gap = rm.points_capsule_distances(rays[ring] * d_ring[:, None], contact_caps)
+                ring = ring[gap.min(axis=1) <= self._contact_reach(tolerance, d_ring)]
+                pixels = np.concatenate([pixels, ring])
+        if pixels.size:
+            mixed = _mixed_at(distance_m, pixels, tolerance, cfg.mixed_pixel_jump_m)
+            contact_points = int(np.count_nonzero(~mixed))
+        contact = contact_points >= cfg.contact_min_points
         t3 = clock()
         timings["contact"] = (t3 - t2) * 1e3
 
-        sep = rm.NO_SEPARATION
+        sep = rm.no_separation(capsules.count)
         if self.stages.separation:
             hidden_index, hidden_depth = _hidden_behind_robot(
                 distance_m,
@@ -614,6 +684,8 @@ class PerceptionPipeline:
                 hidden_depth_m=hidden_depth,
                 visible_distance_m=per_point,
                 whole_ray_index=self._border_index if _touches_border(object_mask) else None,
+                within_m=cfg.separation_horizon_m,
+                counted=moving,
             )
         t4 = clock()
         timings["separation"] = (t4 - t3) * 1e3
@@ -623,6 +695,7 @@ class PerceptionPipeline:
             cfg.model_mismatch_max_fraction * explained.predicted_px,
         )
         object_points = _to_robot(self.T_robot_camera, points_cam).astype(np.float32)
+        T = self.T_robot_camera
         return _ModelOutcome(
             regions=regions,
             robot_mask=robot_mask,
@@ -633,6 +706,9 @@ class PerceptionPipeline:
             closest_object_point_m=None
             if sep.object_point_m is None
             else _to_robot(self.T_robot_camera, sep.object_point_m[None, :])[0],
+            link_separation_m=sep.link_distance_m,
+            link_robot_point_m=_readonly(_to_robot(T, sep.link_robot_point_m)),  # type: ignore[arg-type]
+            link_object_point_m=_readonly(_to_robot(T, sep.link_object_point_m)),  # type: ignore[arg-type]
             contact=contact,
             contact_points=contact_points,
             object_points_m=_readonly(object_points),  # type: ignore[arg-type]
@@ -648,6 +724,9 @@ class _ModelOutcome:
     separation_m: float
     closest_robot_point_m: NDArray[np.float64] | None
     closest_object_point_m: NDArray[np.float64] | None
+    link_separation_m: NDArray[np.float64]
+    link_robot_point_m: NDArray[np.float64]
+    link_object_point_m: NDArray[np.float64]
     contact: bool
     contact_points: int
     object_points_m: NDArray[np.float32]
@@ -659,8 +738,33 @@ def _touches_border(mask: NDArray[np.bool_]) -> bool:
     return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
 
 
-def _subset(capsules: rm.CameraCapsules, part: slice) -> rm.CameraCapsules:
+def _subset(capsules: rm.CameraCapsules, part: NDArray[np.bool_]) -> rm.CameraCapsules:
     return rm.CameraCapsules(capsules.a_m[part], capsules.b_m[part], capsules.radius_m[part])
+
+
+def _thesis_link_separation(
+    separation_m: float, has_objects: bool, horizon_m: float
+) -> NDArray[np.float64]:
+    """float64 (K,): the thesis method's per-link separation (no model of the robot's links).
+
+    Its metric distance (robot region to object points, Thesis 7.2) is a distance to
+    the whole robot, so no link is farther than it: every link gets it. Objects without
+    a distance (no valid point pair) give 0, nothing may be assumed about them; no
+    object gives inf; the horizon applies as in the model method.
+
+    >>> _thesis_link_separation(0.8, True, 2.5).tolist()[:2], _thesis_link_separation(
+    ...     math.nan, True, 2.5)[0], _thesis_link_separation(math.nan, False, 2.5)[0]
+    ([0.8, 0.8], np.float64(0.0), np.float64(inf))
+    """
+    if not has_objects:
+        value = math.inf
+    elif math.isnan(separation_m):
+        value = 0.0
+    else:
+        value = max(float(separation_m), 0.0)
+    if not value < horizon_m:
+        value = math.inf
+    return _readonly(np.full(len(CAPSULE_NAMES), value))  # type: ignore[return-value]
 
 
 def _to_robot(
@@ -788,6 +892,58 @@ def _mixed_at(
                 margin = np.maximum(tol, MIXED_PIXEL_MIN_SHARE * jump)
                 mixed |= (d - near > margin) & (far - d > margin) & (jump > jump_m)
     return mixed
+
+
+def _ring_continuing_objects(
+    distance_m: NDArray[np.float32],
+    robot_mask: NDArray[np.bool_],
+    image: rm.ModelImage,
+    object_mask: NDArray[np.bool_],
+    tolerance: rm.Tolerance,
+) -> NDArray[np.intp]:
+    """Flat indices of outline-ring pixels that continue an adjacent object's surface.
+
+    Beside the model's outline, where the model predicts no robot,
+    :func:`~flexfence.perception.robot_model.explain_robot` takes a pixel lying between
+    the robot's and the background's distance for the robot: one of its mixed edge
+    pixels. A hand touching the arm's side lies there too. A ring pixel whose distance
+    agrees, within the tolerance, with an 8-neighbouring object pixel's continues that
+    object's surface: for seen contact it is the object's (a mixed pixel is told apart
+    afterwards, as every contact point: :func:`_depth_edge_middle`).
+
+    >>> depth = np.full((1, 5), np.inf, np.float32); depth[0, :2] = 3.0   # robot on the left
+    >>> image = rm.ModelImage(depth, (0, 1, 0, 2))
+    >>> d = np.array([[3.0, 3.0, 3.4, 3.41, 5.0]], np.float32)
+    >>> robot = np.array([[True, True, True, False, False]])
+    >>> hand = np.array([[False, False, False, True, False]])
+    >>> _ring_continuing_objects(d, robot, image, hand, rm.Tolerance()).tolist()
+    [2]
+    """
+    r0, r1, c0, c1 = image.window
+    if r1 <= r0 or not object_mask.any():
+        return np.zeros(0, np.intp)
+    rows, cols = distance_m.shape
+    # The ring lies within the outline's margin of the model's window; one more for neighbours.
+    grow = 4
+    r0, r1 = max(r0 - grow, 0), min(r1 + grow, rows)
+    c0, c1 = max(c0 - grow, 0), min(c1 + grow, cols)
+    d = distance_m[r0:r1, c0:c1]
+    ring = robot_mask[r0:r1, c0:c1] & ~np.isfinite(image.depth_m[r0:r1, c0:c1]) & np.isfinite(d)
+    if not ring.any():
+        return np.zeros(0, np.intp)
+    objects = object_mask[r0:r1, c0:c1]
+    padded = np.full((r1 - r0 + 2, c1 - c0 + 2), np.nan, np.float32)
+    padded[1:-1, 1:-1] = np.where(objects, d, np.nan)
+    ring_r, ring_c = np.nonzero(ring)
+    depth = d[ring_r, ring_c]
+    tol = tolerance.at(depth)
+    agrees = np.zeros(depth.shape, bool)
+    with np.errstate(invalid="ignore"):
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                if dr or dc:
+                    agrees |= np.abs(padded[ring_r + 1 + dr, ring_c + 1 + dc] - depth) <= tol
+    return ((ring_r[agrees] + r0) * cols + ring_c[agrees] + c0).astype(np.intp)
 
 
 def _hidden_behind_robot(

@@ -16,7 +16,8 @@ and the camera pose ``T_robot_camera`` from calibration (Thesis 4.3.5) give
 3. :func:`separation`: the smallest distance between the capsules and the space
    objects occupy or may occupy (each object pixel's shadow, the robot's own
    shadow next to an object); conservative;
-4. :func:`seen_contact`: visible object points within the contact distance.
+4. seen contact (in :mod:`flexfence.perception.pipeline`): visible object points
+   within the tolerance (:class:`Tolerance`) of a moving capsule's surface.
 
 All geometry is in metres; computations run in the camera frame and results
 are reported in the robot base frame. No MuJoCo here: plain numpy and OpenCV.
@@ -718,30 +719,68 @@ def segment_segment_closest(p0: F64, p1: F64, q0: F64, q1: F64) -> tuple[F64, F6
     return np.sqrt(((cp - cq) ** 2).sum(axis=1)), cp, cq
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Separation:
-    """Conservative separation robot-to-objects (issue 10, item 4).
+    """Conservative separation robot-to-objects, per capsule and overall (issue 10, item 4).
 
     Attributes
     ----------
     distance_m:
-        Smallest distance in metres between the capsules and occupied or possibly
-        occupied space, 0 when they overlap; NaN without object pixels.
+        Smallest distance in metres between the *counted* capsules (``counted`` of
+        :func:`separation`: the moving links; every capsule when not given) and occupied
+        or possibly occupied space, 0 when they overlap; NaN without object pixels.
+        Exact at any distance (the horizon bounds only the per-capsule results).
     robot_point_m, object_point_m:
         (3,) the pair attaining it, in the frame of the capsules given; None without objects.
     source:
         ``"visible"`` (a seen point), ``"shadow"`` (space behind an object pixel,
         or along the ray of an invalid one), ``"robot-shadow"`` (an object next to
         the robot in the image may extend behind it), or ``""``.
+    link_distance_m:
+        float64 (K,), per capsule in the order given: its smallest distance in metres to
+        the same space, clamped at 0. Exact where it is below the horizon ``within_m``;
+        ``inf`` where it is not (nothing within the horizon) and without object pixels.
+        So a value is never above the capsule's true distance, and ``inf`` means "at least
+        the horizon".
+    link_robot_point_m, link_object_point_m:
+        float64 (K, 3): per capsule the pair attaining it (the robot point on that
+        capsule's surface), same frame; NaN rows where ``link_distance_m`` is inf.
+    link_source:
+        Per capsule its ``source``; ``""`` where ``link_distance_m`` is inf.
     """
 
     distance_m: float
     robot_point_m: F64 | None
     object_point_m: F64 | None
     source: str
+    link_distance_m: F64
+    link_robot_point_m: F64
+    link_object_point_m: F64
+    link_source: tuple[str, ...]
 
 
-NO_SEPARATION = Separation(math.nan, None, None, "")
+def no_separation(count: int) -> Separation:
+    """The separation of ``count`` capsules from no object: NaN overall, inf per capsule.
+
+    >>> s = no_separation(2)
+    >>> s.distance_m, s.link_distance_m.tolist(), bool(np.isnan(s.link_robot_point_m).all())
+    (nan, [inf, inf], True)
+    """
+    return Separation(
+        math.nan,
+        None,
+        None,
+        "",
+        _frozen(np.full(count, np.inf)),
+        _frozen(np.full((count, 3), np.nan)),
+        _frozen(np.full((count, 3), np.nan)),
+        ("",) * count,
+    )
+
+
+def _frozen(array: F64) -> F64:
+    array.setflags(write=False)
+    return array
 
 
 def _surface_point(axis_point: F64, towards: F64, radius_m: float) -> F64:
@@ -750,6 +789,40 @@ def _surface_point(axis_point: F64, towards: F64, radius_m: float) -> F64:
     if norm <= radius_m or norm <= 1e-12:
         return towards.copy()
     return axis_point + direction * (radius_m / norm)
+
+
+def _surface_points(capsules: CameraCapsules, towards: F64) -> F64:
+    """float64 (K, 3): per capsule k the point of its surface nearest ``towards[k]`` (K, 3).
+
+    :func:`_surface_point` of each capsule's axis point nearest ``towards[k]``
+    (:func:`point_segment_distance`), row by row; ``towards[k]`` itself where it lies
+    inside capsule k.
+    """
+    axis = capsules.b_m - capsules.a_m
+    length_sq = (axis * axis).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(
+            length_sq > 1e-24,
+            _clip01(((towards - capsules.a_m) * axis).sum(axis=1) / length_sq),
+            0.0,
+        )
+    on_axis = capsules.a_m + s[:, None] * axis
+    direction = towards - on_axis
+    norm = np.sqrt((direction * direction).sum(axis=1))
+    r = capsules.radius_m
+    outside = (norm > r) & (norm > 1e-12)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(outside, r / norm, 1.0)
+    return np.asarray(np.where(outside[:, None], on_axis + direction * scale[:, None], towards))
+
+
+def _counted_mask(counted: NDArray[np.bool_] | None, count: int) -> NDArray[np.bool_]:
+    if counted is None:
+        return np.ones(count, bool)
+    mask = np.asarray(counted, bool)
+    if mask.shape != (count,):
+        raise ValueError(f"counted must be bool ({count},) like the capsules, got {mask.shape}")
+    return mask
 
 
 def separation(
@@ -763,17 +836,19 @@ def separation(
     hidden_depth_m: F32 | None = None,
     visible_distance_m: F64 | None = None,
     whole_ray_index: NDArray[np.intp] | None = None,
+    within_m: float = math.inf,
+    counted: NDArray[np.bool_] | None = None,
 ) -> Separation:
-    """Smallest distance between the capsules and the objects' possible space (camera frame).
+    """Distance of each capsule, and of the counted ones together, to the objects' possible space.
 
     Parameters
     ----------
     camera:
         The camera model.
     capsules:
-        The robot's capsules in the camera frame.
+        The robot's capsules (K of them) in the camera frame.
     object_index:
-        Flat pixel indices (K,) of object pixels.
+        Flat pixel indices (N,) of object pixels.
     distance_m:
         float32 (H, W) measured radial distance, NaN invalid.
     far_m:
@@ -785,32 +860,51 @@ def separation(
         behind the robot, so that space starts at the robot's surface.
     visible_distance_m:
         Optional float (M, K): :func:`points_capsule_distances` of the valid
-        object pixels' points (in ``object_index`` order), when already computed.
+        object pixels' points (in ``object_index`` order), when already computed;
+        rows may be inf where every entry exceeds ``within_m`` (as
+        :func:`near_points_capsule_distances` gives them).
     whole_ray_index:
         Further pixels (flat indices) whose whole ray up to ``far_m`` may be
         occupied, whatever they measure: the image border while an object touches
         it (the object may go on outside the view).
+    within_m:
+        The horizon in metres (> 0): each capsule's distance is exact below it and
+        reported as inf at or above it.
+    counted:
+        bool (K,): the capsules the overall ``distance_m`` counts (the moving links);
+        None: every capsule.
 
     Each valid object pixel stands for the segment of its ray from the measured
     distance to ``far_m`` (the camera cannot see behind a surface); an invalid
     one for its whole ray up to ``far_m``. The distance to a capsule is the
-    segment-to-axis distance minus the radius, clamped at 0. Exact; (ray,
-    capsule) pairs that a cheap lower bound shows cannot come nearer than the
-    best are skipped.
+    segment-to-axis distance minus the radius, clamped at 0. With hidden pixels
+    every capsule is at 0: the robot's shadow is unknown space, one volume that
+    reaches the surface of every link in view (the base's shadow joins the
+    column's), and the object may fill it. Exact; (ray, capsule) pairs that a
+    cheap lower bound shows cannot come nearer to their capsule than its best
+    are skipped (:func:`separation_every_pair` is the plain reference).
 
     >>> cam = CameraModel.from_fov(1, 1, 10, 10)
-    >>> caps = CameraCapsules(np.array([[0.5, 0, 2.0]]), np.array([[0.5, 0, 2.0]]), np.array([0.1]))
+    >>> caps = CameraCapsules(np.array([[0.5, 0, 2.0], [0.0, 0, 3.7]]),
+    ...                       np.array([[0.5, 0, 2.0], [0.0, 0, 3.7]]), np.array([0.1, 0.1]))
     >>> d = np.full((1, 1), 1.0, np.float32); far = np.full((1, 1), 3.0, np.float32)
-    >>> round(separation(cam, caps, np.array([0]), d, far).distance_m, 6)   # ray x = 0 -> 0.4
-    0.4
+    >>> s = separation(cam, caps, np.array([0]), d, far, within_m=0.45,
+    ...                counted=np.array([False, True]))
+    >>> s.link_distance_m.round(6).tolist(), round(s.distance_m, 6)   # ray z = 1..3
+    ([0.4, inf], 0.6)
     """
-    if capsules.count == 0 or object_index.size == 0:
-        return NO_SEPARATION
+    count = capsules.count
+    counted_mask = _counted_mask(counted, count)
+    if not within_m > 0.0:
+        raise ValueError(f"within_m must be > 0 m, got {within_m}")
+    if count == 0 or object_index.size == 0:
+        return no_separation(count)
     if hidden_index is not None and hidden_index.size:
         assert hidden_depth_m is not None
-        j = int(np.argmin(hidden_depth_m))
-        point = camera.unit_rays.reshape(-1, 3)[hidden_index[j]] * float(hidden_depth_m[j])
-        return Separation(0.0, point, point.copy(), "robot-shadow")
+        hidden = np.take(camera.unit_rays.reshape(-1, 3), hidden_index, axis=0) * np.asarray(
+            hidden_depth_m, np.float64
+        ).reshape(-1, 1)
+        return _robot_shadow_separation(hidden, capsules, counted_mask)
     if whole_ray_index is not None and whole_ray_index.size:
         object_index = np.concatenate([object_index, whole_ray_index])
     rays = np.take(camera.unit_rays.reshape(-1, 3), object_index, axis=0)
@@ -821,30 +915,31 @@ def separation(
         valid[-whole_ray_index.size :] = False
     start = np.where(valid, d, 0.0)
     end = np.maximum(np.where(np.isfinite(end), end, start), start)
-    best = math.inf
-    best_pair: tuple[F64, F64, str] | None = None
-    # Upper bound from the visible points (each lies on its own segment).
+    columns = np.arange(count)
+    # Per capsule: the best distance so far, and the object point attaining it.
+    link = np.full(count, np.inf)
+    object_point = np.full((count, 3), np.nan)
+    source = np.full(count, "", dtype=object)
+    # Upper bounds from the visible points (each lies on its own segment).
     valid_index = np.flatnonzero(valid)
     if valid_index.size:
-        # Given the distances, only the nearest point itself is needed.
         per_point = (
             points_capsule_distances(rays[valid_index] * start[valid_index, None], capsules)
             if visible_distance_m is None
             else visible_distance_m
         )
-        flat = int(np.argmin(per_point))
-        i, k = divmod(flat, capsules.count)
-        best = float(per_point[i, k])
-        point = rays[valid_index[i]] * start[valid_index[i]]
-        best_pair = (point, point, "visible")
-    # Shadows can come nearer than ``best`` only where a cheap lower bound of the
-    # (ray, capsule) pair's distance allows it (:func:`_pairs_that_may_win`): only
-    # those pairs are computed exactly; every other pair is farther than the best,
-    # so the nearest pair and its row-major order (the tie-break of the full
-    # (N, K) argmin) are unchanged.
-    count = capsules.count
+        first = np.argmin(per_point, axis=0)  # (K,), the first of equals
+        link = np.array(per_point[first, columns], np.float64)
+        seen = valid_index[first]
+        object_point = rays[seen] * start[seen, None]
+        source[np.isfinite(link)] = "visible"
+    # Shadows can come nearer to a capsule than its ``link`` only where a cheap lower
+    # bound of the (ray, capsule) pair's distance allows it (:func:`_pairs_that_may_win`);
+    # only those pairs are computed exactly.
     if object_index.size * count > _BOUND_PAIRS:
-        pair_i, pair_k = _pairs_that_may_win(rays, start, end, capsules, best)
+        pair_i, pair_k = _pairs_that_may_win(
+            rays, start, end, capsules, link, within_m, counted_mask
+        )
     else:
         pair_i, pair_k = np.divmod(np.arange(object_index.size * count), count)
     if pair_i.size:
@@ -858,22 +953,141 @@ def separation(
             np.take(capsules.b_m, pair_k, axis=0),
             np.take(capsules.radius_m, pair_k),
         )
-        j = int(np.argmin(dist))
-        k = int(pair_k[j])
-        if dist[j] < best:
-            best = float(dist[j])
-            _, cp, _ = segment_segment_closest(
-                p0[j : j + 1], p1[j : j + 1], capsules.a_m[k], capsules.b_m[k]
+        won = np.full(count, -1)
+        for k in range(count):
+            mine = np.flatnonzero(pair_k == k)
+            if mine.size:
+                j = int(mine[np.argmin(dist[mine])])
+                if dist[j] < link[k]:
+                    won[k] = j
+        shadow_k = np.flatnonzero(won >= 0)
+        if shadow_k.size:
+            pair = won[shadow_k]
+            link[shadow_k] = dist[pair]
+            object_point[shadow_k] = _segment_pairs_closest(
+                p0[pair], p1[pair], capsules.a_m[shadow_k], capsules.b_m[shadow_k]
             )
-            best_pair = (cp[0], cp[0], "shadow")
-    if best_pair is None:
-        return NO_SEPARATION
-    _, object_point, source = best_pair
-    if best <= 0.0:
-        return Separation(0.0, object_point.copy(), object_point.copy(), source)
+            source[shadow_k] = "shadow"
+    link = np.maximum(link, 0.0)
+    found = np.isfinite(link)
+    robot_point = np.full((count, 3), np.nan)
+    if found.any():
+        surface = _surface_points(capsules, np.where(found[:, None], object_point, 0.0))
+        robot_point[found] = np.where((link <= 0.0)[:, None], object_point, surface)[found]
+    # The overall distance before the horizon: exact at any distance.
+    overall = np.where(counted_mask, link, np.inf)
+    best = int(np.argmin(overall))
+    closest: tuple[F64 | None, F64 | None] = (None, None)
+    distance, why = math.nan, ""
+    if math.isfinite(float(overall[best])):
+        distance = float(overall[best])
+        closest = (robot_point[best].copy(), object_point[best].copy())
+        why = str(source[best])
+    beyond = ~(link < within_m)
+    link[beyond] = np.inf
+    robot_point[beyond] = np.nan
+    object_point[beyond] = np.nan
+    source[beyond] = ""
     return Separation(
-        best, closest_surface_point(object_point, capsules), object_point.copy(), source
+        distance,
+        closest[0],
+        closest[1],
+        why,
+        _frozen(link),
+        _frozen(robot_point),
+        _frozen(object_point),
+        tuple(str(s) for s in source),
     )
+
+
+def _robot_shadow_separation(
+    hidden_m: F64, capsules: CameraCapsules, counted: NDArray[np.bool_]
+) -> Separation:
+    """Every capsule at 0: the object may fill the robot's shadow behind ``hidden_m`` (J, 3).
+
+    The robot's shadow touches every capsule's surface, so each capsule's pair is
+    the point of its surface nearest the hidden surface points (a point of the
+    shadow's boundary); overall, the counted capsule nearest them.
+    """
+    count = capsules.count
+    per_point = points_capsule_distances(hidden_m, capsules)  # (J, K)
+    nearest = np.argmin(per_point, axis=0)
+    points = _surface_points(capsules, hidden_m[nearest])
+    gap = np.where(counted, per_point[nearest, np.arange(count)], np.inf)
+    best = int(np.argmin(gap))
+    distance, pair = math.nan, None
+    if math.isfinite(float(gap[best])):
+        distance, pair = 0.0, points[best].copy()
+    return Separation(
+        distance,
+        pair,
+        None if pair is None else pair.copy(),
+        "robot-shadow" if pair is not None else "",
+        _frozen(np.zeros(count)),
+        _frozen(points),
+        _frozen(points.copy()),
+        ("robot-shadow",) * count,
+    )
+
+
+def separation_every_pair(
+    camera: CameraModel,
+    capsules: CameraCapsules,
+    object_index: NDArray[np.intp],
+    distance_m: F32,
+    far_m: F32,
+    *,
+    whole_ray_index: NDArray[np.intp] | None = None,
+) -> F64:
+    """Reference of :func:`separation`'s per-capsule distances: every point and shadow.
+
+    float64 (K,) metres, clamped at 0, inf without object pixels; no horizon, no
+    pruning: every visible point (:func:`points_capsule_distances`) and every
+    shadow segment (:func:`segments_capsules_distance`) against every capsule.
+    """
+    if whole_ray_index is not None and whole_ray_index.size:
+        object_index = np.concatenate([object_index, whole_ray_index])
+    if capsules.count == 0 or object_index.size == 0:
+        return np.full(capsules.count, np.inf)
+    rays = camera.unit_rays.reshape(-1, 3)[object_index]
+    d = distance_m.reshape(-1)[object_index].astype(np.float64)
+    end = far_m.reshape(-1)[object_index].astype(np.float64)
+    valid = np.isfinite(d) & (d > 0)
+    if whole_ray_index is not None and whole_ray_index.size:
+        valid[-whole_ray_index.size :] = False
+    start = np.where(valid, d, 0.0)
+    end = np.maximum(np.where(np.isfinite(end), end, start), start)
+    best = np.full(capsules.count, np.inf)
+    if valid.any():
+        best = points_capsule_distances(rays[valid] * start[valid, None], capsules).min(axis=0)
+    shadows = segments_capsules_distance(rays * start[:, None], rays * end[:, None], capsules)
+    return np.asarray(np.maximum(np.minimum(best, shadows.min(axis=0)), 0.0), np.float64)
+
+
+def _segment_pairs_closest(p0: F64, p1: F64, q0: F64, q1: F64) -> F64:
+    """float64 (P, 3): the point of each segment ``p0[j]-p1[j]`` nearest segment ``q0[j]-q1[j]``.
+
+    The pairwise form of :func:`segment_segment_closest` (the same operations per pair).
+    """
+    eps = 1e-12
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a = (d1 * d1).sum(axis=1)
+    e = (d2 * d2).sum(axis=1)
+    f = (r * d2).sum(axis=1)
+    c = (d1 * r).sum(axis=1)
+    b = (d1 * d2).sum(axis=1)
+    denom = a * e - b * b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s_point_q = np.where(a > eps, _clip01(-c / a), 0.0)  # q a point
+        s = np.where(denom > eps, _clip01((b * f - c * e) / denom), 0.0)
+        t = (b * s + f) / e
+        s_low = np.where(a > eps, _clip01(-c / a), 0.0)
+        s_high = np.where(a > eps, _clip01((b - c) / a), 0.0)
+    s = np.where(t < 0.0, s_low, np.where(t > 1.0, s_high, s))
+    s = np.where(e > eps, s, s_point_q)
+    return np.asarray(p0 + d1 * s[:, None], np.float64)
 
 
 def closest_surface_point(point: F64, capsules: CameraCapsules) -> F64:
@@ -883,53 +1097,109 @@ def closest_surface_point(point: F64, capsules: CameraCapsules) -> F64:
     return _surface_point(on_axis[0], point, float(capsules.radius_m[nearest]))
 
 
+def points_nearest_each_capsule(points_m: F64, capsules: CameraCapsules) -> tuple[F64, F64, F64]:
+    """Per capsule the nearest of ``points_m`` (M, 3): distance, robot point, object point.
+
+    Returns float64 (K,) surface distance in metres clamped at 0 (inf without
+    points), and (K, 3) the capsule's surface point nearest it and the point itself
+    (NaN rows without points); the first of equally near points. The fusion measures
+    the other cameras' visible points with it.
+
+    >>> caps = CameraCapsules(np.zeros((2, 3)), np.array([[1.0, 0, 0], [0, 1.0, 0]]),
+    ...                       np.array([0.1, 0.2]))
+    >>> d, robot, obj = points_nearest_each_capsule(np.array([[0.5, 0.3, 0], [2, 0, 0]]), caps)
+    >>> d.round(6).tolist(), robot[0].round(6).tolist()
+    ([0.2, 0.3], [0.5, 0.1, 0.0])
+    """
+    count = capsules.count
+    if points_m.shape[0] == 0 or count == 0:
+        nan = np.full((count, 3), np.nan)
+        return np.full(count, np.inf), nan, nan.copy()
+    per_point = points_capsule_distances(points_m, capsules)
+    first = np.argmin(per_point, axis=0)
+    gap = np.maximum(per_point[first, np.arange(count)], 0.0)
+    objects = np.asarray(points_m[first], np.float64)
+    surface = _surface_points(capsules, objects)
+    robots = np.where((gap <= 0.0)[:, None], objects, surface)
+    return np.asarray(gap, np.float64), np.asarray(robots, np.float64), objects.copy()
+
+
 #: Above this many (ray, capsule) pairs, :func:`separation` first bounds them.
 _BOUND_PAIRS = 512
-#: How many pairs with the smallest lower bound give the first upper bound.
-_FIRST_PAIRS = 128
+#: Per capsule, how many pairs with the smallest lower bound give the first upper bound.
+_FIRST_PAIRS = 24
 #: Up to this many points, :func:`near_points_capsule_distances` computes them all.
 _DIRECT_POINTS = 1024
+#: How many points with the smallest lower bound give its first upper bound.
+_FIRST_POINTS = 128
 #: Rounding allowance (m) of the lower bound (its squared form cancels near 0).
 _BOUND_SLACK_M = 1e-6
 
 
 def _pairs_that_may_win(
-    rays: F64, start: F64, end: F64, capsules: CameraCapsules, best: float
+    rays: F64,
+    start: F64,
+    end: F64,
+    capsules: CameraCapsules,
+    upper_m: F64,
+    within_m: float,
+    counted: NDArray[np.bool_],
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """The (ray, capsule) pairs ``(i, k)``, in row-major order, that may be nearest.
+    """The (ray, capsule) pairs ``(i, k)``, in row-major order, that may be nearest capsule k.
 
     A capsule lies inside the sphere around its midpoint of radius half its length
     plus its radius, so the distance of a ray's segment ``start..end`` to that
     centre, less that radius, bounds the pair's distance from below (one small
-    matrix product for every pair at once). The exact distance of the pairs with
-    the smallest bounds gives an upper bound (with ``best``, the visible points'
-    nearest); every pair that can attain the minimum (or tie with it) has a lower
-    bound no greater than it, and is kept. When few pairs have a lower bound
-    within ``best`` they are all kept, without the exact first pass.
+    matrix product for every pair at once). Per capsule an upper bound of its
+    distance (``upper_m`` (K,), the visible points' nearest, lowered by the exact
+    distance of its pairs with the smallest bounds) sets which pairs are kept:
+
+    - capsule k needs every pair that can come as near as ``min(upper_k, within_m)``
+      (exact below the horizon);
+    - the overall distance of the counted capsules needs, for each of them, every
+      pair that can come as near as the counted capsules' best upper bound ``B``
+      (exact at any distance): so a counted capsule keeps those within
+      ``min(upper_k, max(within_m, B))``.
+
+    Every pair that can attain (or tie with) what is needed has a lower bound no
+    greater than that, and is kept. When few pairs have a lower bound within their
+    first threshold they are all kept, without the exact first pass.
     """
     count = capsules.count
+    n = rays.shape[0]
     centre = 0.5 * (capsules.a_m + capsules.b_m)  # (K, 3)
     reach = 0.5 * np.sqrt(((capsules.b_m - capsules.a_m) ** 2).sum(axis=1)) + capsules.radius_m
     along = rays @ centre.T  # (N, K)
     t = np.minimum(np.maximum(along, start[:, None]), end[:, None])
     gap_sq = t * (t - 2.0 * along) + (centre * centre).sum(axis=1)
     np.maximum(gap_sq, 0.0, out=gap_sq)
-    lower = (np.sqrt(gap_sq, out=gap_sq) - (reach + _BOUND_SLACK_M)).ravel()
-    keep = np.flatnonzero(lower <= best)
-    if keep.size <= _BOUND_PAIRS:
-        return np.divmod(keep, count)  # few enough to compute them all
-    first = np.argpartition(lower, _FIRST_PAIRS)[:_FIRST_PAIRS]
-    i, k = np.divmod(first, count)
+    lower = np.sqrt(gap_sq, out=gap_sq) - (reach + _BOUND_SLACK_M)  # (N, K)
+
+    def thresholds(upper: F64) -> F64:
+        best_counted = float(upper[counted].min()) if counted.any() else math.inf
+        return np.where(
+            counted,
+            np.minimum(upper, max(within_m, best_counted)),
+            np.minimum(upper, within_m),
+        )
+
+    keep = lower <= thresholds(upper_m)
+    if np.count_nonzero(keep) <= _BOUND_PAIRS:
+        few_i, few_k = np.nonzero(keep)  # few enough to compute them all
+        return few_i, few_k
+    m = min(_FIRST_PAIRS, n)
+    first = np.argpartition(lower, m - 1, axis=0)[:m]  # (m, K): per capsule its smallest bounds
+    i = first.ravel()
+    k = np.tile(np.arange(count), m)
     exact = segment_capsule_pairs_distance(
         np.take(rays, i, axis=0) * np.take(start, i)[:, None],
         np.take(rays, i, axis=0) * np.take(end, i)[:, None],
         np.take(capsules.a_m, k, axis=0),
         np.take(capsules.b_m, k, axis=0),
         np.take(capsules.radius_m, k),
-    )
-    bound = min(best, float(exact.min()))
-    keep = keep[lower[keep] <= bound]
-    pair_i, pair_k = np.divmod(keep, count)
+    ).reshape(m, count)
+    keep &= lower <= thresholds(np.minimum(upper_m, exact.min(axis=0)))
+    pair_i, pair_k = np.nonzero(keep)
     return pair_i, pair_k
 
 
@@ -1032,7 +1302,7 @@ def near_points_capsule_distances(capsules: CameraCapsules, points_m: F64, withi
         + (centre * centre).sum(axis=1)[None, :]
     )
     lower = (np.sqrt(np.maximum(gap_sq, 0.0)) - reach - _BOUND_SLACK_M).min(axis=1)
-    first = np.argpartition(lower, _FIRST_PAIRS)[:_FIRST_PAIRS] if count > _FIRST_PAIRS else None
+    first = np.argpartition(lower, _FIRST_POINTS)[:_FIRST_POINTS] if count > _FIRST_POINTS else None
     sample = points_m if first is None else points_m[first]
     bound = float(points_capsule_distances(sample, capsules).min())
     near = lower <= max(bound, float(within_m))
@@ -1053,22 +1323,3 @@ def points_capsules_distance(points: F64, capsules: CameraCapsules) -> F64:
         d, _ = point_segment_distance(points, capsules.a_m[k], capsules.b_m[k])
         np.minimum(best, d - capsules.radius_m[k], out=best)
     return best
-
-
-def seen_contact(
-    points_m: F64, capsules: CameraCapsules, contact_distance_m: NDArray[np.floating] | float
-) -> tuple[bool, int]:
-    """Contact seen: visible object points within the contact distance of a capsule (item 5).
-
-    ``points_m`` (N, 3) visible object points (camera frame), ``contact_distance_m``
-    a scalar or (N,) per point, metres. Returns ``(contact, number of such points)``.
-
-    >>> caps = CameraCapsules(np.zeros((1, 3)), np.zeros((1, 3)), np.array([0.1]))
-    >>> seen_contact(np.array([[0.15, 0, 0], [1.0, 0, 0]]), caps, 0.06)
-    (True, 1)
-    """
-    if points_m.shape[0] == 0 or capsules.count == 0:
-        return False, 0
-    close = points_capsules_distance(points_m, capsules) <= contact_distance_m
-    n = int(np.count_nonzero(close))
-    return n > 0, n

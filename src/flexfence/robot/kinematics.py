@@ -56,6 +56,12 @@ Wrist = Literal["flip", "no-flip"]
 N_AXES = 6
 CAPSULE_NAMES: tuple[str, ...] = ("base", "shoulder", "upper_arm", "forearm", "wrist", "tool")
 """Names of :func:`link_capsules`, in order; ``ArmModel.link_radius_m`` follows this order."""
+FIXED_CAPSULES: frozenset[str] = frozenset({"base"})
+"""Capsules of :func:`link_capsules` that never move (the base standing on the floor).
+
+They are the robot's (its pixels are explained by the model), but not a moving hazard:
+ISO/TS 15066 speed and separation monitoring and the contact latch concern the moving
+parts; a person at the fixed base is an obstacle of the cell, like a table."""
 
 _TWO_PI = 2.0 * math.pi
 _HALF_PI = 0.5 * math.pi
