@@ -920,30 +920,35 @@ def _ring_continuing_objects(
     [2]
     """
     r0, r1, c0, c1 = image.window
-    if r1 <= r0 or not object_mask.any():
+    if r1 <= r0:
         return np.zeros(0, np.intp)
     rows, cols = distance_m.shape
-    # The ring lies within the outline's margin of the model's window; one more for neighbours.
-    grow = 4
+    # The ring lies within the outline's margin of the model's window.
+    grow = 3
     r0, r1 = max(r0 - grow, 0), min(r1 + grow, rows)
     c0, c1 = max(c0 - grow, 0), min(c1 + grow, cols)
+    if not object_mask[max(r0 - 1, 0) : r1 + 1, max(c0 - 1, 0) : c1 + 1].any():
+        return np.zeros(0, np.intp)
     d = distance_m[r0:r1, c0:c1]
     ring = robot_mask[r0:r1, c0:c1] & ~np.isfinite(image.depth_m[r0:r1, c0:c1]) & np.isfinite(d)
-    if not ring.any():
-        return np.zeros(0, np.intp)
-    objects = object_mask[r0:r1, c0:c1]
-    padded = np.full((r1 - r0 + 2, c1 - c0 + 2), np.nan, np.float32)
-    padded[1:-1, 1:-1] = np.where(objects, d, np.nan)
     ring_r, ring_c = np.nonzero(ring)
-    depth = d[ring_r, ring_c]
+    if not ring_r.size:
+        return np.zeros(0, np.intp)
+    ring_r += r0
+    ring_c += c0
+    depth = distance_m[ring_r, ring_c]
     tol = tolerance.at(depth)
     agrees = np.zeros(depth.shape, bool)
+    # Neighbours clipped at the image's edge are the pixel itself or another neighbour.
+    up, down = np.maximum(ring_r - 1, 0), np.minimum(ring_r + 1, rows - 1)
+    left, right = np.maximum(ring_c - 1, 0), np.minimum(ring_c + 1, cols - 1)
     with np.errstate(invalid="ignore"):
-        for dr in (-1, 0, 1):
-            for dc in (-1, 0, 1):
-                if dr or dc:
-                    agrees |= np.abs(padded[ring_r + 1 + dr, ring_c + 1 + dc] - depth) <= tol
-    return ((ring_r[agrees] + r0) * cols + ring_c[agrees] + c0).astype(np.intp)
+        for nr, nc in (
+            (up, left), (up, ring_c), (up, right), (ring_r, left),
+            (ring_r, right), (down, left), (down, ring_c), (down, right),
+        ):  # fmt: skip
+            agrees |= object_mask[nr, nc] & (np.abs(distance_m[nr, nc] - depth) <= tol)
+    return (ring_r[agrees] * cols + ring_c[agrees]).astype(np.intp)
 
 
 def _hidden_behind_robot(

@@ -941,8 +941,9 @@ def separation(
             rays, start, end, capsules, link, within_m, counted_mask
         )
     else:
-        pair_i, pair_k = np.divmod(np.arange(object_index.size * count), count)
+        pair_k, pair_i = np.divmod(np.arange(object_index.size * count), object_index.size)
     if pair_i.size:
+        # The pairs come grouped by capsule, each group in ray order: a slice per capsule.
         pair_rays = np.take(rays, pair_i, axis=0)
         p0 = pair_rays * np.take(start, pair_i)[:, None]
         p1 = pair_rays * np.take(end, pair_i)[:, None]
@@ -954,10 +955,11 @@ def separation(
             np.take(capsules.radius_m, pair_k),
         )
         won = np.full(count, -1)
+        bounds = np.searchsorted(pair_k, np.arange(count + 1)).tolist()
         for k in range(count):
-            mine = np.flatnonzero(pair_k == k)
-            if mine.size:
-                j = int(mine[np.argmin(dist[mine])])
+            lo, hi = bounds[k], bounds[k + 1]
+            if hi > lo:
+                j = lo + int(np.argmin(dist[lo:hi]))  # the first of equals in ray order
                 if dist[j] < link[k]:
                     won[k] = j
         shadow_k = np.flatnonzero(won >= 0)
@@ -1126,8 +1128,10 @@ def points_nearest_each_capsule(points_m: F64, capsules: CameraCapsules) -> tupl
 
 #: Above this many (ray, capsule) pairs, :func:`separation` first bounds them.
 _BOUND_PAIRS = 512
+#: Up to this many pairs within their first bound, they are computed without a first pass.
+_FEW_PAIRS = 1024
 #: Per capsule, how many pairs with the smallest lower bound give the first upper bound.
-_FIRST_PAIRS = 24
+_FIRST_PAIRS = 16
 #: Up to this many points, :func:`near_points_capsule_distances` computes them all.
 _DIRECT_POINTS = 1024
 #: How many points with the smallest lower bound give its first upper bound.
@@ -1145,7 +1149,9 @@ def _pairs_that_may_win(
     within_m: float,
     counted: NDArray[np.bool_],
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """The (ray, capsule) pairs ``(i, k)``, in row-major order, that may be nearest capsule k.
+    """The (ray, capsule) pairs ``(i, k)`` that may be nearest capsule k, grouped by capsule.
+
+    Returned as ``(i, k)`` with ``k`` ascending and, for each capsule, ``i`` ascending.
 
     A capsule lies inside the sphere around its midpoint of radius half its length
     plus its radius, so the distance of a ray's segment ``start..end`` to that
@@ -1162,8 +1168,8 @@ def _pairs_that_may_win(
       ``min(upper_k, max(within_m, B))``.
 
     Every pair that can attain (or tie with) what is needed has a lower bound no
-    greater than that, and is kept. When few pairs have a lower bound within their
-    first threshold they are all kept, without the exact first pass.
+    greater than that, and is kept. When few pairs (``_FEW_PAIRS``) have a lower bound
+    within their first threshold they are all kept, without the exact first pass.
     """
     count = capsules.count
     n = rays.shape[0]
@@ -1184,8 +1190,8 @@ def _pairs_that_may_win(
         )
 
     keep = lower <= thresholds(upper_m)
-    if np.count_nonzero(keep) <= _BOUND_PAIRS:
-        few_i, few_k = np.nonzero(keep)  # few enough to compute them all
+    if np.count_nonzero(keep) <= _FEW_PAIRS:
+        few_k, few_i = np.nonzero(keep.T)  # few enough to compute them all
         return few_i, few_k
     m = min(_FIRST_PAIRS, n)
     first = np.argpartition(lower, m - 1, axis=0)[:m]  # (m, K): per capsule its smallest bounds
@@ -1199,7 +1205,7 @@ def _pairs_that_may_win(
         np.take(capsules.radius_m, k),
     ).reshape(m, count)
     keep &= lower <= thresholds(np.minimum(upper_m, exact.min(axis=0)))
-    pair_i, pair_k = np.nonzero(keep)
+    pair_k, pair_i = np.nonzero(keep.T)
     return pair_i, pair_k
 
 
