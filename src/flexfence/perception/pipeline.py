@@ -18,6 +18,7 @@ switched-off stage gives None in the result, never an older value.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Mapping
@@ -683,7 +684,7 @@ class PerceptionPipeline:
                 hidden_index=hidden_index,
                 hidden_depth_m=hidden_depth,
                 visible_distance_m=per_point,
-                whole_ray_index=self._border_index if _touches_border(object_mask) else None,
+                whole_ray_index=_border_beside(object_mask, _BORDER_REACH_PX),
                 within_m=cfg.separation_horizon_m,
                 counted=moving,
             )
@@ -732,6 +733,49 @@ class _ModelOutcome:
     object_points_m: NDArray[np.float32]
     mismatch_px: int
     mismatch: bool
+
+
+#: How far along the image border (px) an object touching it may go on outside the view:
+#: a person's reach, 0.85 m (ISO 13855), is about 40 px on the floor of the thesis camera
+#: (2 cm a pixel at 4.12 m); 48 px leaves room for the view's edge nearer the camera.
+_BORDER_REACH_PX = 48
+
+
+def _border_beside(mask: NDArray[np.bool_], reach_px: int) -> NDArray[np.intp] | None:
+    """Flat indices of the image-border pixels within ``reach_px`` (along the border) of
+    the object pixels on it: an object touching the border may go on outside the view
+    there (Thesis 5.5.3's border rule, measured where the object leaves the view, not
+    along the whole border); None when no object touches the border.
+
+    >>> m = np.zeros((5, 8), bool); m[0, 2] = True
+    >>> _border_beside(m, 1).tolist()    # row 0, columns 1 to 3
+    [1, 2, 3]
+    """
+    if not _touches_border(mask):
+        return None
+    rows, cols = mask.shape
+    loop = _border_loop(rows, cols)
+    on = mask[loop[:, 0], loop[:, 1]]
+    n = len(loop)
+    hits = np.flatnonzero(on)
+    near = np.zeros(n, bool)
+    for offset in range(-reach_px, reach_px + 1):
+        near[(hits + offset) % n] = True
+    chosen = loop[near]
+    return np.asarray(chosen[:, 0] * cols + chosen[:, 1], np.intp)
+
+
+@functools.lru_cache(maxsize=8)
+def _border_loop(rows: int, cols: int) -> NDArray[np.intp]:
+    """int (N, 2) ``(row, col)``: the image border as one closed loop of pixels, clockwise
+    from the top-left corner."""
+    top = [(0, c) for c in range(cols)]
+    right = [(r, cols - 1) for r in range(1, rows)]
+    bottom = [(rows - 1, c) for c in range(cols - 2, -1, -1)]
+    left = [(r, 0) for r in range(rows - 2, 0, -1)]
+    loop = np.array(top + right + bottom + left, np.intp)
+    loop.setflags(write=False)
+    return loop
 
 
 def _touches_border(mask: NDArray[np.bool_]) -> bool:
