@@ -18,6 +18,7 @@ import pytest
 
 from flexfence.calibration import (
     CALIBRATION_POSITIONS_M,
+    REFINE_POSES,
     base_circle_px,
     calibration_poses,
 )
@@ -48,7 +49,7 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any
 
 def test_auto_meets_the_done_when_figures(results: dict[str, dict[str, Any]]) -> None:
     auto = results["auto"]
-    assert auto["n_points"] == len(CALIBRATION_POSITIONS_M)
+    assert auto["n_points"] == REFINE_POSES
     assert auto["frames_per_point"] == 50
     assert auto["true_error_mm"] < 10.0
     assert auto["true_error_deg"] < 0.5
@@ -113,14 +114,18 @@ def test_bad_input_is_refused_with_what_to_fix(caplog: pytest.LogCaptureFixture)
     line = [(0.7 + 0.1 * k, 0.0, 1.4) for k in range(4)]
     with pytest.raises(CalibrationError, match=r"collinear.*span a triangle"):
         run_calibration("auto", frames=3, positions_m=line, min_poses=3)
-    # too few poses where the marker is seen
-    with pytest.raises(CalibrationError, match=r"found at only 3 of 3 poses \(need 6\)"):
+    # too few poses where the marker is seen: the first pass needs 4, one pass alone 6
+    with pytest.raises(
+        CalibrationError, match=r"first pass: .*found at only 3 of 3 poses \(need 4\)"
+    ):
         run_calibration("auto", frames=3, positions_m=CALIBRATION_POSITIONS_M[:3])
+    with pytest.raises(CalibrationError, match=r"found at only 3 of 3 poses \(need 6\)"):
+        run_calibration("auto", frames=3, positions_m=CALIBRATION_POSITIONS_M[:3], refine=False)
     with pytest.raises(CalibrationError, match="out of the robot's reach"):
         calibration_poses(kinematics.default_arm(), [(5.0, 0.0, 1.0)])
     # a marker behind the robot's own column is not found: logged and skipped
     hidden = [*CALIBRATION_POSITIONS_M[:6], (-0.7, 0.0, 1.4)]
     with caplog.at_level(logging.WARNING, logger="flexfence.calibration.procedure"):
         result = run_calibration("auto", frames=3, positions_m=hidden)
-    assert result["n_points"] == 6
-    assert "pose 7: tool marker not found" in caplog.text
+    assert result["n_points"] == REFINE_POSES  # the second pass's
+    assert "first pass, pose 7: tool marker not found" in caplog.text

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from flexfence.calibration import CALIBRATION_POSITIONS_M
+from flexfence.calibration import CALIBRATION_POSITIONS_M, CANDIDATE_POSITIONS_M, MIN_AUTO_POSES
 from flexfence.calibration.tcp import ControllerRobot
 from flexfence.config import RobotConfig
 from flexfence.errors import CalibrationError
@@ -36,15 +36,16 @@ def test_auto_calibration_over_tcp_recovers_the_camera(controller: ControllerThr
             "auto", frames=5, positions_m=positions, robot=ControllerRobot(client)
         )
         q_end = client.read_state().q_rad
-    assert len(calibration.result.observations) == 6
-    assert calibration.score.error_mm < 15.0
-    assert calibration.score.error_deg < 1.0
-    # the controller really went there: its last pose is the last calibration pose
+    assert len(calibration.result.observations) >= MIN_AUTO_POSES
+    assert calibration.score.error_mm < 10.0
+    assert calibration.score.error_deg < 0.5
+    # the controller really went there: its last pose is the last calibration pose, one of
+    # the second pass's candidates
     tcp_end = calibration.result.fit.points_robot_m[-1]
     np.testing.assert_allclose(
         kinematics.forward(kinematics.default_arm(), q_end)[:3, 3], tcp_end, atol=1e-6
     )
-    np.testing.assert_allclose(tcp_end, positions[-1], atol=1e-3)
+    assert np.min(np.linalg.norm(np.array(CANDIDATE_POSITIONS_M) - tcp_end, axis=1)) < 1e-3
 
 
 def test_a_stop_during_calibration_aborts_it(controller: ControllerThread) -> None:

@@ -20,11 +20,18 @@ controller over TCP another (:mod:`flexfence.calibration.tcp`):
 
 ``auto`` (the outlook, 7.2)
     The robot carries a reflective ball centred on its TCP to a set of poses
-    spread over the work space (:data:`CALIBRATION_POSITIONS_M`, tool pointing
-    up so the wrist does not hide the ball from the overhead camera). At each
-    pose the ball is found and measured; its camera-frame centre is paired with
-    the TCP position the controller reports (forward kinematics), and the
-    transform is the least-squares fit over all poses.
+    spread over the work space. At each pose the ball is found and measured;
+    its camera-frame centre is paired with the TCP position the controller
+    reports (forward kinematics), and the transform is the least-squares fit
+    over all poses. It runs in two passes, as one would commission a cell
+    whose camera pose is known only roughly or not at all: a first pass at
+    generic poses (:data:`CALIBRATION_POSITIONS_M`, tool pointing up) gives a
+    rough transform; from it the second pass chooses, out of
+    :data:`CANDIDATE_POSITIONS_M`, poses this camera sees well
+    (:func:`refinement_poses`: the tool pointing at the camera so the wrist
+    hides behind the ball, the ball predicted unoccluded and in the image, the
+    poses spread to make the fit's predicted work-space error smallest), and
+    the calibration is the fit of the second pass.
 
 Both derive the robot base's centre and radius in the image from the
 transform and the robot model (7.2: "the position of the robot base's centre
@@ -44,12 +51,18 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from flexfence.calibration.interfaces import CalibrationRobot
 from flexfence.errors import CalibrationError
 from flexfence.frames import CameraModel, Frame
-from flexfence.geometry.calibration_file import CalibrationRecord
+from flexfence.geometry.calibration_file import (
+    CalibrationRecord,
+    error_factors,
+    predicted_error_m,
+    workspace_grid_m,
+)
+from flexfence.geometry.capsules import Capsule
 from flexfence.geometry.markers import (
     DEFAULT_MARKER_FRAMES,
     MarkerBlob,
@@ -67,6 +80,7 @@ from flexfence.geometry.transforms import (
     match_by_distances,
     three_point_transform,
 )
+from flexfence.perception.robot_model import capsules_in_camera, render_depth
 from flexfence.robot import kinematics
 from flexfence.sensors.base import FrameSource
 
@@ -105,8 +119,48 @@ CALIBRATION_POSITIONS_M: tuple[tuple[float, float, float], ...] = tuple(
         (120.0, 1.3, 0.4),
     )
 )
-"""TCP positions (robot frame, m) of the automated calibration: azimuth -120..120 deg
-around the base, 0.7-1.3 m out, 0.4-1.4 m high, all in view of the default camera."""
+"""TCP positions (robot frame, m) of the automated calibration's first pass: azimuth
+-120..120 deg around the base, 0.7-1.3 m out, 0.4-1.4 m high, all in view of the default
+overhead camera (an oblique camera sees some of them)."""
+
+CANDIDATE_POSITIONS_M: tuple[tuple[float, float, float], ...] = tuple(
+    (round(r * math.cos(math.radians(az)), 4), round(r * math.sin(math.radians(az)), 4), z)
+    for az in range(-165, 181, 15)
+    for r in (0.55, 0.75, 0.95, 1.15, 1.35)
+    for z in (0.3, 0.5, 0.7, 0.9, 1.1, 1.3, 1.5)
+)
+"""TCP positions (robot frame, m) the second pass chooses from, all around the base:
+azimuth -165..180 deg in steps of 15, 0.55-1.35 m out and 0.3-1.5 m high in steps of
+0.2 m (840 positions; most are out of a given camera's view or reach)."""
+
+REFINE_POSES = 12
+"""Poses of the automated calibration's second pass."""
+
+FIRST_PASS_MIN_POSES = 4
+"""The first pass needs the marker at this many poses: enough for a rough transform."""
+
+FIRST_PASS_FRAMES = 20
+"""Frames per pose of the first pass at most: it needs a rough transform only."""
+
+MIN_VISIBLE_FRACTION = 0.98
+"""A pose is chosen only if at least this fraction of the ball's image is predicted free
+of the arm (:func:`marker_visibility`)."""
+
+IMAGE_MARGIN_PX = 2
+"""A chosen pose keeps the whole ball this many pixels inside the image."""
+
+MAX_MARKER_IMAGE_PX = 15.0
+"""A chosen pose keeps the ball's image at most this wide (equivalent diameter, px): half
+the marker detector's 31 px background window (:func:`~flexfence.geometry.markers.detect_markers`),
+so that window's median stays the background around the ball. A nearer ball fills the
+window, only part of it stands out, and its centre comes out millimetres off."""
+
+PREDICTION_PX = 8.0
+"""In the second pass a blob farther than this from the predicted marker is not it."""
+
+TILT_STEPS = (1.0, 0.75, 0.5, 0.25, 0.0)
+"""Tool axis tried at each candidate, as fractions of the way from straight up to
+pointing at the camera, the first reachable and unoccluded one taken."""
 
 HOME_JOINTS_DEG = (0.0, 0.0, 0.0, 0.0, 90.0, 0.0)
 """Where the robot waits while the floor markers are measured (clear of them)."""
@@ -144,6 +198,203 @@ def calibration_poses(
             )
         poses.append(min(solutions, key=lambda s: float(np.abs(s.q_rad).sum())).q_rad)
     return poses
+
+
+def tool_axis_pose(
+    arm: kinematics.ArmModel, position_m: ArrayLike, axis: ArrayLike
+) -> FloatArray | None:
+    """Joint angles (6,) rad putting the TCP at ``position_m`` with the tool's z axis
+    along ``axis`` (robot frame), or None if out of reach.
+
+    The ball on the TCP looks the same at any roll about the tool axis, so one roll
+    is asked for; of the inverse-kinematics solutions the one with the smallest
+    joint excursion is taken.
+
+    >>> arm = kinematics.default_arm()
+    >>> q = tool_axis_pose(arm, (1.0, 0.0, 1.4), (-0.6, 0.0, 0.8))
+    >>> T = kinematics.forward(arm, q)
+    >>> bool(np.allclose(T[:3, 3], (1.0, 0.0, 1.4)) and np.allclose(T[:3, 2], (-0.6, 0, 0.8)))
+    True
+    >>> tool_axis_pose(arm, (3.0, 0.0, 1.0), (0.0, 0.0, 1.0)) is None
+    True
+    """
+    z = np.asarray(axis, dtype=float)
+    z = z / np.linalg.norm(z)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = helper - z * float(helper @ z)
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2] = x, np.cross(z, x), z
+    T[:3, 3] = np.asarray(position_m, dtype=float)
+    solutions = kinematics.inverse(arm, T)
+    if not solutions:
+        return None
+    return min(solutions, key=lambda s: float(np.abs(s.q_rad).sum())).q_rad
+
+
+def marker_visibility(
+    camera: CameraModel,
+    T_camera_robot: FloatArray,
+    arm: kinematics.ArmModel,
+    q_rad: FloatArray,
+    marker_radius_m: float,
+    margin_px: int = IMAGE_MARGIN_PX,
+    max_image_px: float = MAX_MARKER_IMAGE_PX,
+) -> float:
+    """Predicted fraction (0..1) of the tool ball's image that no part of the arm hides.
+
+    The ball (on the TCP at ``q_rad``) and the robot model's capsules are
+    rendered through ``T_camera_robot`` (4, 4), a rough transform is enough; the
+    fraction counts the ball's pixels where the ball is nearer than every
+    capsule. 0 if the ball, with ``margin_px``, is not wholly inside the image,
+    is behind the camera, or its image is wider than ``max_image_px`` (the
+    diameter of a disc of its pixel count).
+    """
+    tcp = kinematics.forward(arm, q_rad)[:3, 3]
+    ball = Capsule(tcp, tcp.copy(), float(marker_radius_m), "tool_marker")
+    ball_image = render_depth(camera, capsules_in_camera([ball], T_camera_robot))
+    mask = ball_image.mask
+    count = int(mask.sum())
+    m = int(margin_px)
+    if count == 0 or mask[:m].any() or mask[-m:].any() or mask[:, :m].any() or mask[:, -m:].any():
+        return 0.0
+    if 2.0 * math.sqrt(count / math.pi) > max_image_px:
+        return 0.0
+    links = render_depth(
+        camera, capsules_in_camera(kinematics.link_capsules(arm, q_rad), T_camera_robot)
+    )
+    free = mask & (ball_image.depth_m < links.depth_m)
+    return float(free.sum()) / count
+
+
+@dataclass(frozen=True)
+class PoseCandidate:
+    """A pose the second pass may choose: TCP position (3,) m, joints (6,) rad, the
+    predicted unoccluded fraction of the ball's image, the tilt step used."""
+
+    position_m: FloatArray
+    q_rad: FloatArray
+    visible_fraction: float
+    tilt: float
+
+
+def pose_candidates(
+    camera: CameraModel,
+    T_robot_camera: FloatArray,
+    arm: kinematics.ArmModel,
+    marker_radius_m: float,
+    positions_m: Sequence[Sequence[float]] = CANDIDATE_POSITIONS_M,
+    min_visible: float = MIN_VISIBLE_FRACTION,
+) -> list[PoseCandidate]:
+    """Every position of ``positions_m`` the camera is predicted to see well, with its pose.
+
+    ``T_robot_camera`` (4, 4) is a rough transform (the first pass's). At each
+    position the tool axis is turned from straight up towards the camera's centre
+    by the fractions :data:`TILT_STEPS` (pointing at the camera, the wrist is
+    behind the ball); the first tilt that is reachable and leaves at least
+    ``min_visible`` of the ball unoccluded and in the image is kept.
+    """
+    T_camera_robot = invert_transform(T_robot_camera)
+    camera_centre = np.asarray(T_robot_camera, dtype=float)[:3, 3]
+    up = np.array([0.0, 0.0, 1.0])
+    found = []
+    for position in positions_m:
+        p = np.asarray(position, dtype=float)
+        if not _may_be_seen(camera, T_camera_robot, p, marker_radius_m):
+            continue
+        towards = camera_centre - p
+        towards /= np.linalg.norm(towards)
+        for tilt in TILT_STEPS:
+            axis = (1.0 - tilt) * up + tilt * towards
+            if np.linalg.norm(axis) < 1e-6:
+                continue
+            q = tool_axis_pose(arm, p, axis)
+            if q is None:
+                continue
+            visible = marker_visibility(camera, T_camera_robot, arm, q, marker_radius_m)
+            if visible >= min_visible:
+                found.append(PoseCandidate(p, q, visible, tilt))
+                break
+    return found
+
+
+def _may_be_seen(
+    camera: CameraModel, T_camera_robot: FloatArray, position_m: FloatArray, radius_m: float
+) -> bool:
+    """Quick test before the rendering: the ball's centre projects inside the image by
+    its radius and the margin, and its image is not wider than the limit."""
+    centre = apply_transform(T_camera_robot, position_m)
+    distance = float(np.linalg.norm(centre))
+    if centre[2] <= radius_m or distance <= radius_m:
+        return False
+    radius_px = max(camera.fx, camera.fy) * radius_m / distance
+    if 2.0 * radius_px > MAX_MARKER_IMAGE_PX:
+        return False
+    row, col = camera.project(centre)
+    pad = radius_px + IMAGE_MARGIN_PX
+    return bool(pad <= row <= camera.height_px - pad and pad <= col <= camera.width_px - pad)
+
+
+def choose_spread(
+    points_robot_m: FloatArray, n: int, grid_m: FloatArray | None = None
+) -> list[int]:
+    """Indices of ``n`` of the points (K, 3) whose rigid fit errs least in the work space.
+
+    Greedy: the first three are spread apart (the point farthest from the mean,
+    then each next the farthest from those chosen); every next one is the point
+    that makes the largest :func:`~flexfence.geometry.calibration_file.error_factors`
+    over ``grid_m`` (default the work-space grid) smallest. That spreads the
+    poses in the image and in depth, in the way that matters for the fit.
+
+    >>> corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    >>> points = np.vstack([corners, [[0.5, 0.5, 0.5], [0.4, 0.5, 0.5], [0.5, 0.6, 0.5]]])
+    >>> sorted(choose_spread(points, 8)) == list(range(8))
+    True
+    """
+    points = np.asarray(points_robot_m, dtype=float)
+    grid = workspace_grid_m((2, 2, 2)) if grid_m is None else np.asarray(grid_m, dtype=float)
+    if len(points) <= n:
+        return list(range(len(points)))
+    chosen = [int(np.argmax(np.linalg.norm(points - points.mean(axis=0), axis=1)))]
+    while len(chosen) < min(3, n):
+        gaps = np.min(np.linalg.norm(points[:, None] - points[chosen][None], axis=2), axis=1)
+        chosen.append(int(np.argmax(gaps)))
+    while len(chosen) < n:
+        best, best_factor = -1, math.inf
+        for k in range(len(points)):
+            if k in chosen:
+                continue
+            try:
+                factor = float(np.max(error_factors(points[[*chosen, k]], grid)))
+            except ValueError:  # still on a line
+                continue
+            if factor < best_factor:
+                best, best_factor = k, factor
+        if best < 0:
+            break
+        chosen.append(best)
+    return chosen
+
+
+def refinement_poses(
+    camera: CameraModel,
+    T_robot_camera: FloatArray,
+    arm: kinematics.ArmModel,
+    marker_radius_m: float,
+    positions_m: Sequence[Sequence[float]] = CANDIDATE_POSITIONS_M,
+    n_poses: int = REFINE_POSES,
+) -> list[PoseCandidate]:
+    """The second pass's poses for this camera, from a rough ``T_robot_camera`` (4, 4).
+
+    :func:`pose_candidates` keeps the positions the camera sees well,
+    :func:`choose_spread` picks ``n_poses`` of them; they are visited in the
+    order of axis 1 so the moves between them stay short.
+    """
+    candidates = pose_candidates(camera, T_robot_camera, arm, marker_radius_m, positions_m)
+    if not candidates:
+        return []
+    chosen = choose_spread(np.array([c.position_m for c in candidates]), n_poses)
+    return sorted((candidates[k] for k in chosen), key=lambda c: float(c.q_rad[0]))
 
 
 def base_circle_px(
@@ -215,6 +466,12 @@ class CalibrationResult:
         """float64 (4, 4): camera coordinates into the robot base frame."""
         return self.fit.T_robot_camera
 
+    @property
+    def predicted_error_m(self) -> float:
+        """Bound (m) on the error anywhere in the work space, from the fit alone
+        (:func:`~flexfence.geometry.calibration_file.predicted_error_m`)."""
+        return predicted_error_m(self.fit)
+
     def to_json(self) -> dict[str, object]:
         """JSON-ready summary: the keys of ``flexfence calibrate --json`` (lengths in mm)."""
         residuals = self.fit.residuals_m
@@ -229,6 +486,7 @@ class CalibrationResult:
             "residuals_mm": (residuals * 1e3).tolist(),
             "rms_residual_mm": self.fit.rms_residual_m * 1e3,
             "max_residual_mm": self.fit.max_residual_m * 1e3,
+            "predicted_error_mm": _mm_or_none(self.predicted_error_m),
             "pixels_rc": [list(o.pixel_rc) for o in self.observations],
             "base_centre_rc": list(self.base_centre_rc),
             "base_radius_px": self.base_radius_px,
@@ -250,6 +508,10 @@ class CalibrationResult:
             base_centre_rc=self.base_centre_rc,
             base_radius_px=self.base_radius_px,
         )
+
+
+def _mm_or_none(value_m: float) -> float | None:
+    return None if math.isinf(value_m) else value_m * 1e3
 
 
 def capture(source: FrameSource, n_frames: int) -> list[Frame]:
@@ -316,22 +578,103 @@ def auto(
     positions_m: Sequence[Sequence[float]] = CALIBRATION_POSITIONS_M,
     min_poses: int = MIN_AUTO_POSES,
     max_residual_m: float = MAX_RESIDUAL_M,
+    refine: bool = True,
+    candidates_m: Sequence[Sequence[float]] = CANDIDATE_POSITIONS_M,
+    refine_poses: int = REFINE_POSES,
 ) -> tuple[RigidFit, list[MarkerObservation]]:
-    """The automated calibration with a robot-carried ball (Thesis 7.2).
+    """The automated calibration with a robot-carried ball (Thesis 7.2), in two passes.
 
-    At each TCP position (tool up) the robot stops, ``n_frames`` frames are
-    averaged, the ball is found and paired with the TCP position forward
-    kinematics gives for the joints the robot *reports* (not the commanded ones);
-    the transform is the least-squares fit over every pose where it was found.
-    Blobs that stay at one pixel from pose to pose are not the marker
-    (:func:`static_blobs`); a pose that misses the fit by more than
-    ``max_residual_m`` is dropped, worst first, while more than ``min_poses`` remain.
+    At each pose the robot stops, ``n_frames`` frames are averaged, the ball is
+    found and paired with the TCP position forward kinematics gives for the joints
+    the robot *reports* (not the commanded ones); the transform is the
+    least-squares fit over every pose where it was found. Blobs that stay at one
+    pixel from pose to pose are not the marker (:func:`static_blobs`); a pose that
+    misses the fit by more than ``max_residual_m`` is dropped, worst first, while
+    more than the pass's minimum remain.
+
+    The first pass visits ``positions_m`` with the tool pointing up, takes at
+    most :data:`FIRST_PASS_FRAMES` frames per pose and needs
+    :data:`FIRST_PASS_MIN_POSES` (without ``refine``: ``n_frames`` and
+    ``min_poses``, and its fit is the result): it knows nothing of the camera.
+    With ``refine`` the second pass visits :func:`refinement_poses` chosen from
+    ``candidates_m`` with the first pass's transform and needs ``min_poses``; its
+    fit is the result. Should the second
+    pass fail, the first pass's fit is kept if it has ``min_poses`` (its
+    predicted error, :func:`~flexfence.geometry.calibration_file.predicted_error_m`,
+    then says how good it is).
+    """
+    first_min = min(FIRST_PASS_MIN_POSES, min_poses) if refine else min_poses
+    first = _calibration_pass(
+        "first pass",
+        source,
+        robot,
+        arm,
+        calibration_poses(arm, positions_m),
+        marker_radius_m,
+        n_frames=min(n_frames, FIRST_PASS_FRAMES) if refine else n_frames,
+        min_poses=first_min,
+        max_residual_m=max_residual_m,
+    )
+    if not refine:
+        return first
+    rough, first_observations = first
+    log.info(
+        "first pass: %d poses, rms %.1f mm, predicted error %.1f mm; choosing the second pass",
+        len(first_observations),
+        rough.rms_residual_m * 1e3,
+        predicted_error_m(rough) * 1e3,
+    )
+    chosen = refinement_poses(
+        source.camera, rough.T_robot_camera, arm, marker_radius_m, candidates_m, refine_poses
+    )
+    try:
+        if len(chosen) < min_poses:
+            raise CalibrationError(
+                f"only {len(chosen)} of the {len(candidates_m)} candidate positions are in "
+                f"clear view of the camera (need {min_poses})"
+            )
+        return _calibration_pass(
+            "second pass",
+            source,
+            robot,
+            arm,
+            [c.q_rad for c in chosen],
+            marker_radius_m,
+            n_frames=n_frames,
+            min_poses=min_poses,
+            max_residual_m=max_residual_m,
+            rough=rough,
+        )
+    except CalibrationError as exc:
+        if len(first_observations) < min_poses:
+            raise
+        log.warning("second pass failed (%s); the first pass's fit is kept", exc)
+        return first
+
+
+def _calibration_pass(
+    name: str,
+    source: FrameSource,
+    robot: CalibrationRobot,
+    arm: kinematics.ArmModel,
+    poses: Sequence[FloatArray],
+    marker_radius_m: float,
+    *,
+    n_frames: int,
+    min_poses: int,
+    max_residual_m: float,
+    rough: RigidFit | None = None,
+) -> tuple[RigidFit, list[MarkerObservation]]:
+    """Measure the ball at ``poses`` and fit (:func:`auto`).
+
+    ``rough``: a transform known before the pass; the blob nearest its
+    prediction is taken from the first pose on, and none farther than
+    :data:`PREDICTION_PX`. Without it, the first blob until three poses give a fit.
     """
     camera = source.camera
-    poses = calibration_poses(arm, positions_m)
     observations: list[MarkerObservation] = []
     tcp_points: list[FloatArray] = []
-    fit: RigidFit | None = None
+    fit = rough
     # Every pose is measured first: a bright spot that stays at one pixel while the TCP
     # moves is no tool marker (a reflector in the cell, e.g. seen by an oblique camera).
     measured = []
@@ -345,29 +688,43 @@ def auto(
     for index, (tcp, medians, found) in enumerate(measured):
         blobs = [b for b in found if not _near_any(b.centroid_rc, static)]
         if found and not blobs:
-            log.warning("pose %d: only blobs that do not move with the TCP", index + 1)
+            log.warning("%s, pose %d: only blobs that do not move with the TCP", name, index + 1)
         if not blobs:
-            log.warning("pose %d: tool marker not found in the image, pose skipped", index + 1)
+            log.warning(
+                "%s, pose %d: tool marker not found in the image, pose skipped", name, index + 1
+            )
             continue
         blob = blobs[0]
         if fit is not None:
-            # Once a first transform exists, take the blob nearest the predicted marker.
+            # Once a transform exists, take the blob nearest the predicted marker.
             predicted = camera.project(apply_transform(fit.T_camera_robot, tcp))
             blob = min(blobs, key=lambda b: float(np.hypot(*(np.array(b.centroid_rc) - predicted))))
+            miss = float(np.hypot(*(np.array(blob.centroid_rc) - predicted)))
+            if rough is not None and miss > PREDICTION_PX:
+                log.warning(
+                    "%s, pose %d: no blob within %.0f px of the predicted marker (nearest "
+                    "%.0f px), pose skipped",
+                    name,
+                    index + 1,
+                    PREDICTION_PX,
+                    miss,
+                )
+                continue
         try:
             observation = locate_marker(camera, medians, blob, radius_m=marker_radius_m)
         except CalibrationError as exc:
-            log.warning("pose %d: %s; pose skipped", index + 1, exc)
+            log.warning("%s, pose %d: %s; pose skipped", name, index + 1, exc)
             continue
         observations.append(observation)
         tcp_points.append(tcp)
         log.info(
-            "pose %d: marker at pixel (%.2f, %.2f), TCP %s m",
+            "%s, pose %d: marker at pixel (%.2f, %.2f), TCP %s m",
+            name,
             index + 1,
             *observation.pixel_rc,
             np.round(tcp, 3).tolist(),
         )
-        if len(observations) >= 3:
+        if rough is None and len(observations) >= 3:
             try:
                 fit = least_squares_transform(
                     [o.centre_camera_m for o in observations], np.array(tcp_points)
@@ -376,9 +733,9 @@ def auto(
                 fit = None
     if len(observations) < min_poses:
         raise CalibrationError(
-            f"the tool marker was found at only {len(observations)} of {len(poses)} poses "
-            f"(need {min_poses}); check that the robot carries the reflective ball on its "
-            "TCP and that the poses are in the camera's view"
+            f"{name}: the tool marker was found at only {len(observations)} of {len(poses)} "
+            f"poses (need {min_poses}); check that the robot carries the reflective ball on "
+            "its TCP and that the poses are in the camera's view"
         )
     fit = least_squares_transform(
         np.array([o.centre_camera_m for o in observations]), np.array(tcp_points)
@@ -388,7 +745,9 @@ def auto(
     while fit.max_residual_m > max_residual_m and len(observations) > min_poses:
         worst = int(np.argmax(fit.residuals_m))
         log.warning(
-            "marker at pixel (%.1f, %.1f) misses the fit by %.0f mm (limit %.0f mm): pose dropped",
+            "%s: marker at pixel (%.1f, %.1f) misses the fit by %.0f mm (limit %.0f mm): "
+            "pose dropped",
+            name,
             *observations[worst].pixel_rc,
             fit.residuals_m[worst] * 1e3,
             max_residual_m * 1e3,

@@ -83,6 +83,7 @@ def calibrate_simulated_cell(
     max_residual_m: float = MAX_RESIDUAL_M,
     robot: CalibrationRobot | None = None,
     camera_index: int = 0,
+    refine: bool = True,
 ) -> tuple[CalibrationResult, SimWorld]:
     """Calibrate camera ``camera_index`` of the simulated cell; returns the result and the
     world (its truth).
@@ -98,6 +99,9 @@ def calibrate_simulated_cell(
         The robot to move; default the world's own. A controller over TCP
         (:class:`~flexfence.calibration.tcp.ControllerRobot`) drives the world's
         robot through the joints it reports.
+    positions_m, refine:
+        The automated method's first-pass positions, and whether a second pass
+        at poses chosen for this camera follows (:func:`~flexfence.calibration.procedure.auto`).
     """
     config = CellConfig() if config is None else config
     world = calibration_world(method, config, seed)
@@ -129,6 +133,7 @@ def calibrate_simulated_cell(
                 positions_m=positions_m,
                 min_poses=min_poses,
                 max_residual_m=max_residual_m,
+                refine=refine,
             )
         result = finish(
             method,
