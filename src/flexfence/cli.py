@@ -412,7 +412,13 @@ def calibrate(
             client = stack.enter_context(RobotClient(host, port, control=True, reconnect=False))
             options["robot"] = ControllerRobot(client)
         calibration = calibrate_and_score(method, out_path=out, **options)  # type: ignore[arg-type]
-    report = calibration.to_json()
+    tolerance_m = cfg.perception.calibration_error_m
+    problem = calibration.result.to_record().check_tolerance(tolerance_m)
+    report = {
+        **calibration.to_json(),
+        "tolerance_mm": tolerance_m * 1e3,
+        "within_tolerance": problem is None,
+    }
     if json_:
         typer.echo(json.dumps(report, sort_keys=True))
         return
@@ -424,11 +430,18 @@ def calibrate(
     rms_mm, max_mm = result.fit.rms_residual_m * 1e3, result.fit.max_residual_m * 1e3
     typer.echo(f"rms {rms_mm:.2f} mm, max {max_mm:.2f} mm")
     typer.echo(
+        f"predicted error anywhere in the work space: {result.predicted_error_m * 1e3:.1f} mm "
+        f"(tolerance {tolerance_m * 1e3:.0f} mm, perception.calibration_error_m)"
+    )
+    if problem is not None:
+        typer.echo(f"ABOVE THE TOLERANCE: {problem}")
+    typer.echo(
         f"base centre (row, col) ({row:.2f}, {col:.2f}), radius {result.base_radius_px:.1f} px"
     )
     typer.echo(
         f"against the simulation's truth: {score.error_mm:.2f} mm, "
-        f"{score.error_deg:.3f} deg, base centre {score.base_centre_error_px:.2f} px"
+        f"{score.error_deg:.3f} deg, worst work-space point {score.workspace_error_mm:.2f} mm, "
+        f"base centre {score.base_centre_error_px:.2f} px"
     )
     if calibration.out_path is not None:
         typer.echo(f"wrote {calibration.out_path}")

@@ -134,3 +134,116 @@ def test_record_checks_its_shapes() -> None:
         CalibrationRecord(
             "cam0", 176, 144, "magic", ROBOT, ROBOT, np.zeros((4, 2)), 0.0, 1, (0.0, 0.0), 1.0
         )
+
+
+# --- the predicted error and the tolerance ----------------------------------------------
+
+SPREAD = np.array(
+    [[x, y, z] for x in (0.3, 1.2) for y in (-0.8, 0.8) for z in (0.4, 1.4)] + [[0.7, 0.0, 0.9]]
+)
+
+
+def noisy_record(sigma_m: float, rng: np.random.Generator, robot: np.ndarray) -> CalibrationRecord:
+    camera = apply_transform(invert_transform(T_TRUE), robot)
+    return CalibrationRecord(
+        camera_id="cam1",
+        width_px=176,
+        height_px=144,
+        method="least-squares",
+        points_camera_m=camera + rng.normal(0.0, sigma_m, camera.shape),
+        points_robot_m=robot,
+        pixels_rc=np.zeros((len(robot), 2)),
+        marker_radius_m=0.1,
+        n_frames=50,
+        base_centre_rc=(0.0, 0.0),
+        base_radius_px=1.0,
+    )
+
+
+def true_workspace_error_m(record: CalibrationRecord) -> float:
+    grid = cf.workspace_grid_m()
+    mapped = apply_transform(record.T_robot_camera, apply_transform(invert_transform(T_TRUE), grid))
+    return float(np.max(np.linalg.norm(mapped - grid, axis=1)))
+
+
+def test_predicted_error_bounds_the_true_error_at_its_confidence() -> None:
+    """Independent noise on every point: the bound holds in (about) 99.9 % of fits."""
+    rng = np.random.default_rng(5)
+    ratios = []
+    for _ in range(300):
+        r = noisy_record(0.002, rng, SPREAD)
+        ratios.append(true_workspace_error_m(r) / r.predicted_error_m)
+    ratios_array = np.array(ratios)
+    assert np.count_nonzero(ratios_array > 1.0) <= 2  # 0.3 expected at 99.9 %
+    # conservative, yet not by orders of magnitude: typically 3-6 times the true error
+    assert 0.1 < float(np.median(ratios_array)) < 0.5
+
+
+def test_predicted_error_grows_with_noise_and_with_fewer_or_clustered_points() -> None:
+    rng = np.random.default_rng(1)
+    base = noisy_record(0.002, np.random.default_rng(1), SPREAD).predicted_error_m
+    assert noisy_record(0.0, rng, SPREAD).predicted_error_m < 1e-9
+    assert noisy_record(0.006, np.random.default_rng(1), SPREAD).predicted_error_m > 2.5 * base
+    clustered = 0.7 + 0.25 * (SPREAD - SPREAD.mean(axis=0))
+    assert noisy_record(0.002, np.random.default_rng(1), clustered).predicted_error_m > 2 * base
+    assert cf.confidence_factor(4) > cf.confidence_factor(8) > cf.confidence_factor(40)
+    assert cf.confidence_factor(2) == float("inf")
+
+
+def test_a_record_above_the_tolerance_is_refused_with_its_figure() -> None:
+    good = noisy_record(0.0005, np.random.default_rng(2), SPREAD)
+    bad = noisy_record(0.005, np.random.default_rng(2), SPREAD)
+    assert good.predicted_error_m < 0.01 < bad.predicted_error_m
+    assert good.check_tolerance(0.01) is None
+    reason = bad.check_tolerance(0.01)
+    assert reason is not None
+    figure = f"{bad.predicted_error_m * 1e3:.1f} mm"
+    assert reason.startswith(f"calibration of cam1 refused: predicted error {figure} above")
+    assert "10 mm tolerance (perception.calibration_error_m)" in reason
+    assert "flexfence calibrate --method auto --camera cam1" in reason
+    # the figure's own tolerance passes it
+    assert bad.check_tolerance(bad.predicted_error_m + 1e-9) is None
+
+
+def test_the_predicted_error_is_stored_and_must_agree(tmp_path: Path) -> None:
+    original = noisy_record(0.002, np.random.default_rng(3), SPREAD)
+    path = save_calibration(original, tmp_path / "c.json")
+    document = json.loads(path.read_text())
+    assert document["format_version"] == 2
+    assert document["predicted_error_m"] == pytest.approx(original.predicted_error_m, abs=1e-12)
+    assert document["predicted_error_confidence"] == cf.PREDICTION_CONFIDENCE
+    assert load_calibration(path).predicted_error_m == pytest.approx(original.predicted_error_m)
+
+    forged = {k: v for k, v in document.items() if k != "sha256"}
+    forged["predicted_error_m"] = 0.001  # a better figure than the points give
+    forged["sha256"] = cf._checksum(forged)
+    (tmp_path / "forged.json").write_text(json.dumps(forged))
+    with pytest.raises(DataFileError, match=r"stored predicted_error_m .* does not match"):
+        load_calibration(tmp_path / "forged.json")
+    missing = {k: v for k, v in forged.items() if k not in ("sha256", "predicted_error_m")}
+    missing["sha256"] = cf._checksum(missing)
+    (tmp_path / "missing.json").write_text(json.dumps(missing))
+    with pytest.raises(DataFileError, match=r"stored predicted_error_m \(missing\)"):
+        load_calibration(tmp_path / "missing.json")
+
+
+def test_a_version_1_file_loads_and_is_judged_by_the_figure_of_its_points(
+    tmp_path: Path,
+) -> None:
+    original = noisy_record(0.005, np.random.default_rng(4), SPREAD)
+    document = cf._payload(original)
+    del document["predicted_error_m"], document["predicted_error_confidence"]
+    document["format_version"] = 1
+    document["sha256"] = cf._checksum(document)
+    path = tmp_path / "v1.json"
+    path.write_text(json.dumps(document))
+    loaded = load_calibration(path)
+    assert loaded.predicted_error_m == pytest.approx(original.predicted_error_m)
+    assert loaded.check_tolerance(0.01) == original.check_tolerance(0.01) is not None
+
+
+def test_error_factors_refuse_points_on_a_line() -> None:
+    with pytest.raises(ValueError, match="on a line"):
+        cf.error_factors([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 0, 0]])
+    with pytest.raises(ValueError, match=r"\(N >= 3, 3\)"):
+        cf.error_factors([[0, 0, 0], [1, 0, 0]], [[0, 0, 0]])

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from flexfence.calibration.procedure import CalibrationResult, Method, base_circle_px
 from flexfence.calibration.simulated import calibrate_simulated_cell
-from flexfence.geometry.calibration_file import save_calibration
+from flexfence.geometry.calibration_file import save_calibration, workspace_grid_m
 from flexfence.geometry.transforms import apply_transform, invert_transform, transform_error
 from flexfence.robot import kinematics
 
@@ -30,7 +30,8 @@ class CalibrationScore:
     error_mm: distance of the solved camera origin from the true one.
     error_deg: rotation angle between the solved and the true transform.
     workspace_error_mm: largest error of a mapped point in the work space
-        (floor to 2 m, x -1.5..1.8 m, y -1.9..1.9 m).
+        (floor to 2 m, x -1.5..1.8 m, y -1.9..1.9 m); the calibration's own
+        ``predicted_error_m`` bounds it without the truth.
     true_base_centre_rc, true_base_radius_px: the base circle from the true transform.
     base_centre_error_px, base_radius_error_px: the solved base circle against it.
     """
@@ -63,11 +64,10 @@ def score_calibration(
 
 def workspace_error_m(T_estimate: FloatArray, T_true: FloatArray) -> float:
     """Largest distance (m) between where the two transforms put the same camera point,
-    over a grid spanning the cell's floor (x -1.5..1.8 m, y -1.9..1.9 m) up to 2 m."""
-    x, y, z = np.meshgrid(
-        np.linspace(-1.5, 1.8, 12), np.linspace(-1.9, 1.9, 12), np.linspace(0.0, 2.0, 5)
-    )
-    robot_points = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    over the work-space grid the calibration's predicted error covers
+    (:func:`~flexfence.geometry.calibration_file.workspace_grid_m`: the cell's floor,
+    x -1.5..1.8 m, y -1.9..1.9 m, up to 2 m)."""
+    robot_points = workspace_grid_m()
     camera_points = apply_transform(invert_transform(T_true), robot_points)
     mapped = apply_transform(T_estimate, camera_points)
     return float(np.max(np.linalg.norm(mapped - robot_points, axis=1)))
