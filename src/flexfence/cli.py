@@ -949,6 +949,13 @@ def evaluate(
         Path | None, typer.Option(help="Campaign: write table, JSON, scenarios, plots here.")
     ] = None,
     workers: Annotated[int, typer.Option(help="Campaign: worker processes.")] = 2,
+    exact_calibration: Annotated[
+        bool,
+        typer.Option(
+            help="Use the simulation's exact camera calibrations, an idealisation "
+            "(default: each camera's automated calibration, as flexfence run makes it)."
+        ),
+    ] = False,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
 ) -> None:
@@ -964,7 +971,9 @@ def evaluate(
             raise ConfigError("give --campaign N or a scenario, not both")
         if campaign < 1:
             raise ConfigError(f"--campaign must be at least 1, got {campaign}")
-        _evaluate_campaign(campaign, seed or 0, cfg, seconds, workers, out, json_)
+        _evaluate_campaign(
+            campaign, seed or 0, cfg, seconds, workers, out, json_, exact_calibration
+        )
         return
     if (scenario is None) == (scenario_file is None):
         raise ConfigError(
@@ -981,8 +990,15 @@ def evaluate(
         seed=seed,
         seconds=seconds,
         relative_to_empty=relative,
+        exact_calibration=exact_calibration,
     )
-    data = {"scenario": spec.name, "mode": mode, "robot_method": robot_method, **metrics.as_json()}
+    data = {
+        "scenario": spec.name,
+        "mode": mode,
+        "robot_method": robot_method,
+        "calibration": "exact" if exact_calibration else "acquired",
+        **metrics.as_json(),
+    }
     if json_:
         typer.echo(json.dumps(data, sort_keys=True))
         return
@@ -996,8 +1012,21 @@ def evaluate(
         )
 
 
+_CALIBRATION_LABELS = {
+    "acquired": "acquired (each camera's automated calibration, as flexfence run makes it)",
+    "exact": "exact (the simulation's truth, an idealisation: --exact-calibration)",
+}
+
+
 def _evaluate_campaign(
-    n: int, seed: int, cfg: Any, seconds: float | None, workers: int, out: Path | None, json_: bool
+    n: int,
+    seed: int,
+    cfg: Any,
+    seconds: float | None,
+    workers: int,
+    out: Path | None,
+    json_: bool,
+    exact_calibration: bool,
 ) -> None:
     from flexfence.evaluation.campaign import CAMPAIGN_SECONDS, run_campaign
     from flexfence.evaluation.campaign_report import format_table, write_outputs
@@ -1017,6 +1046,7 @@ def _evaluate_campaign(
             seconds=CAMPAIGN_SECONDS if seconds is None else seconds,
             workers=workers,
             progress=progress,
+            exact_calibration=exact_calibration,
         )
     finally:
         for bar in bars:
@@ -1028,6 +1058,7 @@ def _evaluate_campaign(
         data.pop("runs")
         typer.echo(json.dumps(data, sort_keys=True))
         return
+    typer.echo(f"calibrations: {_CALIBRATION_LABELS.get(result.calibration, result.calibration)}")
     typer.echo(format_table(result))
     if out is not None:
         typer.echo(f"wrote table, campaign.json, scenarios/ and plots to {out}")

@@ -125,7 +125,7 @@ def test_bad_input_is_refused_with_what_to_fix(caplog: pytest.LogCaptureFixture)
         calibration_poses(kinematics.default_arm(), [(5.0, 0.0, 1.0)])
     # a marker behind the robot's own column is not found: logged and skipped
     hidden = [*CALIBRATION_POSITIONS_M[:6], (-0.7, 0.0, 1.4)]
-    with caplog.at_level(logging.WARNING, logger="flexfence.calibration.procedure"):
+    with caplog.at_level(logging.INFO, logger="flexfence.calibration.procedure"):
         result = run_calibration("auto", frames=3, positions_m=hidden)
     assert result["n_points"] == REFINE_POSES  # the second pass's
     assert "first pass, pose 7: tool marker not found" in caplog.text

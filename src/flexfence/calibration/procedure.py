@@ -675,6 +675,9 @@ def _calibration_pass(
     observations: list[MarkerObservation] = []
     tcp_points: list[FloatArray] = []
     fit = rough
+    # Without a rough transform nothing is known of the camera: generic poses it does not
+    # see are expected (an oblique camera), so they are told at INFO level only.
+    level = logging.INFO if rough is None else logging.WARNING
     # Every pose is measured first: a bright spot that stays at one pixel while the TCP
     # moves is no tool marker (a reflector in the cell, e.g. seen by an oblique camera).
     measured = []
@@ -688,10 +691,13 @@ def _calibration_pass(
     for index, (tcp, medians, found) in enumerate(measured):
         blobs = [b for b in found if not _near_any(b.centroid_rc, static)]
         if found and not blobs:
-            log.warning("%s, pose %d: only blobs that do not move with the TCP", name, index + 1)
+            log.log(level, "%s, pose %d: only blobs that do not move with the TCP", name, index + 1)
         if not blobs:
-            log.warning(
-                "%s, pose %d: tool marker not found in the image, pose skipped", name, index + 1
+            log.log(
+                level,
+                "%s, pose %d: tool marker not found in the image, pose skipped",
+                name,
+                index + 1,
             )
             continue
         blob = blobs[0]
@@ -713,7 +719,7 @@ def _calibration_pass(
         try:
             observation = locate_marker(camera, medians, blob, radius_m=marker_radius_m)
         except CalibrationError as exc:
-            log.warning("%s, pose %d: %s; pose skipped", name, index + 1, exc)
+            log.log(level, "%s, pose %d: %s; pose skipped", name, index + 1, exc)
             continue
         observations.append(observation)
         tcp_points.append(tcp)
@@ -744,7 +750,8 @@ def _calibration_pass(
     # centimetres off: drop the worst pose while one misses and enough poses remain.
     while fit.max_residual_m > max_residual_m and len(observations) > min_poses:
         worst = int(np.argmax(fit.residuals_m))
-        log.warning(
+        log.log(
+            level,
             "%s: marker at pixel (%.1f, %.1f) misses the fit by %.0f mm (limit %.0f mm): "
             "pose dropped",
             name,

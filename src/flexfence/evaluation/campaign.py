@@ -74,12 +74,16 @@ class CellData:
 
     ``perception`` is a pipeline built by the runtime's own builder and never used: each
     run gets a deep copy of it (a fresh pipeline, without building its lookup tables
-    again, which costs more than a short run's perception).
+    again, which costs more than a short run's perception). ``calibration_source`` says
+    where the calibrations come from: ``acquired`` (the automated calibration, as
+    ``flexfence run`` makes it), ``exact`` (the simulation's truth), or ``runner`` (the
+    runner makes its own; the lock-step runner's are acquired).
     """
 
     background: Any = None
     calibration: Any = None
     perception: Any = None
+    calibration_source: str = "runner"
 
 
 NO_CELL_DATA = CellData()
@@ -100,37 +104,43 @@ def no_cell_data(config: CellConfig, robot_method: str, seed: int) -> CellData:
     return NO_CELL_DATA
 
 
-def lockstep_cell_data(config: CellConfig, robot_method: str, seed: int) -> CellData:
-    """What the lock-step runner would make for itself, made once with its own builders.
+def lockstep_cell_data(
+    config: CellConfig, robot_method: str, seed: int, *, exact_calibration: bool = False
+) -> CellData:
+    """What ``flexfence run`` makes before it starts, made once with the runtime's builders.
 
-    For each camera perception uses (``perceiving_cameras``): the simulation's exact
-    calibration and a background of the empty cell, the first camera's with the robot
-    parked, every other camera's with the robot working and its model's pixels left out
-    (seen from the side, a parked robot would hide what stands behind it); and a
-    perception for ``robot_method`` from them.
+    For each camera perception uses (``perceiving_cameras``): its automated calibration
+    (``acquire_calibration_sim``, made once per process for a cell, seed and camera, so
+    both robot methods share it), then a background of the campaign's empty cell with
+    the robot working its routine and its model's pixels left out; and a perception for
+    ``robot_method`` from them. ``exact_calibration``: the simulation's exact
+    calibrations instead of the acquired ones (an idealisation).
     """
     from flexfence.runtime.components import (
+        CalibrationSource,
         acquire_background_sim,
         build_cell_perception,
+        cell_calibrations,
         perceiving_cameras,
-        truth_calibration,
     )
-    from flexfence.sim.world import SimWorld
 
     empty = empty_cell(CAMPAIGN_SECONDS, seed)
-    world = SimWorld(empty, config, seed=seed)
     indices = perceiving_cameras(config, robot_method)
-    calibrations = [truth_calibration(world, k) for k in indices]
+    source: CalibrationSource = "exact" if exact_calibration else "acquired"
+    calibrations = cell_calibrations(config, indices, seed=seed, source=source)
     backgrounds = [
-        acquire_background_sim(
-            empty, config, seed=seed, calibration=None if j == 0 else cal, camera_index=k
-        )
-        for j, (k, cal) in enumerate(zip(indices, calibrations, strict=True))
+        acquire_background_sim(empty, config, seed=seed, calibration=cal, camera_index=k)
+        for k, cal in zip(indices, calibrations, strict=True)
     ]
     perception = build_cell_perception(config, backgrounds, calibrations, robot_method)
     if len(indices) == 1:
-        return CellData(backgrounds[0], calibrations[0], perception)
-    return CellData(backgrounds, calibrations, perception)
+        return CellData(backgrounds[0], calibrations[0], perception, source)
+    return CellData(backgrounds, calibrations, perception, source)
+
+
+def exact_lockstep_cell_data(config: CellConfig, robot_method: str, seed: int) -> CellData:
+    """:func:`lockstep_cell_data` with the simulation's exact calibrations."""
+    return lockstep_cell_data(config, robot_method, seed, exact_calibration=True)
 
 
 def work_goals(config: CellConfig) -> WorkGoals | None:
@@ -167,6 +177,7 @@ def evaluate_scenario(
     relative_to_empty: bool = False,
     separation: SeparationModel | None = None,
     keep_trace: bool = False,
+    exact_calibration: bool = False,
 ) -> RunMetrics:
     """Run ``scenario`` under ``mode`` and ``robot_method`` in lock-step and measure it.
 
@@ -177,6 +188,10 @@ def evaluate_scenario(
     ``separation`` and ``keep_trace`` are those of
     :func:`flexfence.evaluation.metrics.compute_metrics`; the goals are counted on the
     true TCP against the config's work routine (:func:`work_goals`).
+
+    Calibrations not in ``cell_data`` are the runner's own (the lock-step runner's: the
+    automated calibration, as ``flexfence run`` makes it); ``exact_calibration`` gives
+    the runner the simulation's exact ones instead.
     """
     check_mode(mode, robot_method)
     built_for = getattr(cell_data.perception, "robot_method", robot_method)
@@ -188,6 +203,18 @@ def evaluate_scenario(
     if duration <= 0:
         raise ConfigError(f"seconds must be positive, got {duration}")
     run = lockstep_runner() if runner is None else runner
+    run_seed = scenario.seed if seed is None else seed
+    if exact_calibration and cell_data.calibration is None:
+        from flexfence.runtime.components import cell_calibrations, perceiving_cameras
+
+        exact = cell_calibrations(
+            config, perceiving_cameras(config, robot_method), seed=run_seed, source="exact"
+        )
+        cell_data = replace(
+            cell_data,
+            calibration=exact[0] if len(exact) == 1 else exact,
+            calibration_source="exact",
+        )
     if relative_to_empty and baseline_progress_per_min is None:
         baseline_progress_per_min = empty_baseline(
             scenario,
@@ -204,7 +231,7 @@ def evaluate_scenario(
     steps = run(
         scenario,
         config,
-        seed=scenario.seed if seed is None else seed,
+        seed=run_seed,
         seconds=duration,
         mode=mode,
         robot_method=robot_method,
@@ -312,7 +339,8 @@ class ModeSummary:
 
 @dataclass(frozen=True)
 class CampaignResult:
-    """Everything a campaign measured; ``wall_s`` is how long it took (machine-dependent)."""
+    """Everything a campaign measured; ``wall_s`` is how long it took (machine-dependent);
+    ``calibration`` where the runs' calibrations came from (:class:`CellData`)."""
 
     n: int
     seed: int
@@ -325,6 +353,7 @@ class CampaignResult:
     summaries: tuple[ModeSummary, ...]
     wall_s: float
     workers: int
+    calibration: str = "runner"
 
     def summary(self, mode: str, robot_method: str) -> ModeSummary:
         for s in self.summaries:
@@ -366,6 +395,7 @@ class CampaignResult:
             "robot_methods": list(self.robot_methods),
             "wall_s": self.wall_s,
             "workers": self.workers,
+            "calibration": self.calibration,
             "summaries": [_summary_json(s) for s in self.summaries],
             "productivity_combined_over_static_zones": ratios,
             "runs": [_record_json(r) for r in self.records],
@@ -476,6 +506,7 @@ def run_campaign(
     progress: Callable[[int, int], None] | None = None,
     runner: Runner | None = None,
     prepare: Prepare = lockstep_cell_data,
+    exact_calibration: bool = False,
 ) -> CampaignResult:
     """Draw ``n`` incursions from ``seed`` and run each under every mode and method.
 
@@ -496,7 +527,11 @@ def run_campaign(
         The lock-step runner; default :func:`flexfence.runtime.lockstep.run_lockstep`.
     prepare:
         Makes the background and calibration once per method, shared by every run
-        (default: :func:`lockstep_cell_data`).
+        (default: :func:`lockstep_cell_data`: as ``flexfence run`` makes them, the
+        automated calibration first).
+    exact_calibration:
+        The default ``prepare`` takes the simulation's exact calibrations instead
+        (:func:`exact_lockstep_cell_data`; an idealisation, labelled in the result).
     """
     for mode in modes:
         for method in robot_methods:
@@ -506,7 +541,10 @@ def run_campaign(
     cfg = CellConfig() if config is None else config
     started = time.perf_counter()
     scenarios = draw_incursions(n, np.random.default_rng(seed), seconds)
+    if exact_calibration and prepare is lockstep_cell_data:
+        prepare = exact_lockstep_cell_data
     cell = {method: prepare(cfg, method, seed) for method in robot_methods}
+    sources = sorted({data.calibration_source for data in cell.values()})
     empty = empty_cell(seconds, seed)
     tasks: list[tuple[tuple[int, str, str], Scenario]] = []
     for mode in modes:
@@ -594,4 +632,5 @@ def run_campaign(
         summaries=summaries,
         wall_s=time.perf_counter() - started,
         workers=max(1, workers),
+        calibration="+".join(sources),
     )

@@ -9,21 +9,27 @@
 * :func:`acquire_background_sim` -- a background of the simulated cell with nobody in it,
   the robot working with its model's pixels left out (given a calibration), or parked
   upright over its base (Thesis 4.3.2: the cell free of dynamic objects).
+* :func:`acquire_calibration_sim` -- the automated calibration (Thesis 7.2) of a camera of
+  the simulated cell, as ``flexfence run`` makes it, computed once per cell and seed.
 * :func:`truth_calibration` -- the simulation's exact camera-to-robot calibration.
+* :func:`cell_calibrations` -- every perceiving camera's calibration for a simulated run:
+  given, acquired (the default), or exact.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
 from flexfence.calibration import base_circle_px
+from flexfence.calibration.simulated import calibrate_simulated_cell
 from flexfence.config import CellConfig
 from flexfence.errors import ConfigError
 from flexfence.frames import CameraModel
@@ -272,3 +278,82 @@ def truth_calibration(world: SimWorld, camera_index: int = 0) -> CalibrationReco
         base_centre_rc=centre,
         base_radius_px=radius,
     )
+
+
+CalibrationSource = Literal["acquired", "exact"]
+"""Where a simulated run's calibrations come from: the automated calibration as
+``flexfence run`` makes it, or the simulation's exact ones (an idealisation)."""
+
+_ACQUIRED: dict[tuple[str, int, int], CalibrationRecord] = {}
+
+
+def _calibration_key(config: CellConfig, seed: int, camera_index: int) -> tuple[str, int, int]:
+    """What the simulated calibration depends on: the cameras, the robot, the cell, the seed."""
+    sections = {
+        "cameras": [c.model_dump(mode="json") for c in config.cameras],
+        "robot": config.robot.model_dump(mode="json"),
+        "sim": config.sim.model_dump(mode="json"),
+    }
+    return json.dumps(sections, sort_keys=True), int(seed), int(camera_index)
+
+
+def acquire_calibration_sim(
+    config: CellConfig, *, seed: int, camera_index: int = 0
+) -> CalibrationRecord:
+    """Camera ``camera_index``'s automated calibration (Thesis 7.2) in the simulated cell, as
+    ``flexfence run`` makes it (``calibrate_simulated_cell("auto", ...)``).
+
+    It takes seconds, so it is made once per process for each (cameras, robot and sim
+    sections of ``config``, ``seed``, camera) and the same record is returned after.
+    The calibration is deterministic for its seed.
+    """
+    key = _calibration_key(config, seed, camera_index)
+    record = _ACQUIRED.get(key)
+    if record is None:
+        result, _ = calibrate_simulated_cell(
+            "auto", config=config, seed=seed, camera_index=camera_index
+        )
+        record = result.to_record()
+        _ACQUIRED[key] = record
+        log.info(
+            "automated calibration of %s (seed %d): %d poses, predicted error %.1f mm",
+            record.camera_id,
+            seed,
+            len(record.points_camera_m),
+            record.predicted_error_m * 1e3,
+        )
+    return record
+
+
+def cell_calibrations(
+    config: CellConfig,
+    camera_indices: Sequence[int],
+    *,
+    seed: int,
+    source: CalibrationSource = "acquired",
+    given: Sequence[CalibrationRecord | None] | None = None,
+    world: SimWorld | None = None,
+) -> list[CalibrationRecord]:
+    """The calibration of each camera in ``camera_indices`` for a simulated run.
+
+    A ``given`` one (same order) is used as it is; the others are acquired as ``flexfence
+    run`` does (:func:`acquire_calibration_sim`), or with ``source="exact"`` taken from
+    the simulation's truth (:func:`truth_calibration`, of ``world`` or of a world of
+    ``config``).
+    """
+    if source not in ("acquired", "exact"):
+        raise ConfigError(f"calibration source must be 'acquired' or 'exact', got {source!r}")
+    chosen = list(given) if given is not None else [None] * len(camera_indices)
+    if len(chosen) != len(camera_indices):
+        raise ValueError(f"{len(camera_indices)} cameras, got {len(chosen)} calibrations")
+    out: list[CalibrationRecord] = []
+    for record, k in zip(chosen, camera_indices, strict=True):
+        if record is None:
+            if source == "exact":
+                if world is None:
+                    world = SimWorld(Scenario(name="calibration-exact"), config, seed=seed)
+                record = truth_calibration(world, k)
+            else:
+                record = acquire_calibration_sim(config, seed=seed, camera_index=k)
+        out.append(record)
+    return out

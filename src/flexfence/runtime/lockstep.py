@@ -48,9 +48,9 @@ from flexfence.runtime.components import (
     GoalCounter,
     acquire_background_sim,
     build_cell_perception,
+    cell_calibrations,
     make_planner,
     perceiving_cameras,
-    truth_calibration,
 )
 from flexfence.runtime.fence import Fence, check_cameras_data_files
 from flexfence.runtime.inprocess import InProcessLink
@@ -143,6 +143,7 @@ class Lockstep:
         settings: RuntimeSettings | None = None,
         perception: Any = None,
         planner: Any = None,
+        exact_calibration: bool = False,
     ) -> None:
         if seconds <= 0:
             raise ValueError(f"seconds must be positive, got {seconds}")
@@ -155,10 +156,15 @@ class Lockstep:
         # Every camera perception uses, the primary first; one given background or
         # calibration is the primary's, the others' are made as for the primary.
         self.camera_indices = perceiving_cameras(config, robot_method)
-        calibrations = _per_camera(calibration, len(self.camera_indices))
-        for j, k in enumerate(self.camera_indices):
-            if calibrations[j] is None:
-                calibrations[j] = truth_calibration(self.world, k)
+        # As `flexfence run` makes them: the automated calibration, then the background.
+        calibrations = cell_calibrations(
+            config,
+            self.camera_indices,
+            seed=seed,
+            source="exact" if exact_calibration else "acquired",
+            given=_per_camera(calibration, len(self.camera_indices)),
+            world=self.world,
+        )
         backgrounds = _per_camera(background, len(self.camera_indices))
         for j, k in enumerate(self.camera_indices):
             if backgrounds[j] is None:
@@ -385,6 +391,7 @@ def run_lockstep(
     settings: RuntimeSettings | None = None,
     perception: Any = None,
     planner: Any = None,
+    exact_calibration: bool = False,
 ) -> Iterator[LockstepStep]:
     """Run ``scenario`` for ``seconds`` in lock-step; one :class:`LockstepStep` per frame.
 
@@ -401,9 +408,13 @@ def run_lockstep(
         its model's pixels left out
         (:func:`~flexfence.runtime.components.acquire_background_sim`; pass them to
         save the 500 renders each when running many seeds).
-    calibration: likewise; default: the simulation's exact calibration of each camera.
+    calibration: likewise; a missing one is the automated calibration as ``flexfence
+        run`` makes it (:func:`~flexfence.runtime.components.acquire_calibration_sim`,
+        made once per cell, seed and camera in a process).
     settings: deadlines and the lock-step latency model.
     perception, planner: replace the built ones (tests, other implementations).
+    exact_calibration: a missing calibration is the simulation's exact one instead (an
+        idealisation: the live run never has it).
     """
     return iter(
         Lockstep(
@@ -418,5 +429,6 @@ def run_lockstep(
             settings=settings,
             perception=perception,
             planner=planner,
+            exact_calibration=exact_calibration,
         )
     )
