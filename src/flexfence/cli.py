@@ -417,7 +417,13 @@ def calibrate(
             client = stack.enter_context(RobotClient(host, port, control=True, reconnect=False))
             options["robot"] = ControllerRobot(client)
         calibration = calibrate_and_score(method, out_path=out, **options)  # type: ignore[arg-type]
-    report = calibration.to_json()
+    tolerance_m = cfg.perception.calibration_error_m
+    problem = calibration.result.to_record().check_tolerance(tolerance_m)
+    report = {
+        **calibration.to_json(),
+        "tolerance_mm": tolerance_m * 1e3,
+        "within_tolerance": problem is None,
+    }
     if json_:
         typer.echo(json.dumps(report, sort_keys=True))
         return
@@ -429,11 +435,18 @@ def calibrate(
     rms_mm, max_mm = result.fit.rms_residual_m * 1e3, result.fit.max_residual_m * 1e3
     typer.echo(f"rms {rms_mm:.2f} mm, max {max_mm:.2f} mm")
     typer.echo(
+        f"predicted error anywhere in the work space: {result.predicted_error_m * 1e3:.1f} mm "
+        f"(tolerance {tolerance_m * 1e3:.0f} mm, perception.calibration_error_m)"
+    )
+    if problem is not None:
+        typer.echo(f"ABOVE THE TOLERANCE: {problem}")
+    typer.echo(
         f"base centre (row, col) ({row:.2f}, {col:.2f}), radius {result.base_radius_px:.1f} px"
     )
     typer.echo(
         f"against the simulation's truth: {score.error_mm:.2f} mm, "
-        f"{score.error_deg:.3f} deg, base centre {score.base_centre_error_px:.2f} px"
+        f"{score.error_deg:.3f} deg, worst work-space point {score.workspace_error_mm:.2f} mm, "
+        f"base centre {score.base_centre_error_px:.2f} px"
     )
     if calibration.out_path is not None:
         typer.echo(f"wrote {calibration.out_path}")
@@ -949,6 +962,13 @@ def evaluate(
         Path | None, typer.Option(help="Campaign: write table, JSON, scenarios, plots here.")
     ] = None,
     workers: Annotated[int, typer.Option(help="Campaign: worker processes.")] = 2,
+    exact_calibration: Annotated[
+        bool,
+        typer.Option(
+            help="Use the simulation's exact camera calibrations, an idealisation "
+            "(default: each camera's automated calibration, as flexfence run makes it)."
+        ),
+    ] = False,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
 ) -> None:
@@ -964,7 +984,9 @@ def evaluate(
             raise ConfigError("give --campaign N or a scenario, not both")
         if campaign < 1:
             raise ConfigError(f"--campaign must be at least 1, got {campaign}")
-        _evaluate_campaign(campaign, seed or 0, cfg, seconds, workers, out, json_)
+        _evaluate_campaign(
+            campaign, seed or 0, cfg, seconds, workers, out, json_, exact_calibration
+        )
         return
     if (scenario is None) == (scenario_file is None):
         raise ConfigError(
@@ -982,8 +1004,15 @@ def evaluate(
         seconds=seconds,
         relative_to_empty=relative,
         relative_to_oracle=oracle,
+        exact_calibration=exact_calibration,
     )
-    data = {"scenario": spec.name, "mode": mode, "robot_method": robot_method, **metrics.as_json()}
+    data = {
+        "scenario": spec.name,
+        "mode": mode,
+        "robot_method": robot_method,
+        "calibration": "exact" if exact_calibration else "acquired",
+        **metrics.as_json(),
+    }
     if json_:
         typer.echo(json.dumps(data, sort_keys=True))
         return
@@ -997,8 +1026,21 @@ def evaluate(
         )
 
 
+_CALIBRATION_LABELS = {
+    "acquired": "acquired (each camera's automated calibration, as flexfence run makes it)",
+    "exact": "exact (the simulation's truth, an idealisation: --exact-calibration)",
+}
+
+
 def _evaluate_campaign(
-    n: int, seed: int, cfg: Any, seconds: float | None, workers: int, out: Path | None, json_: bool
+    n: int,
+    seed: int,
+    cfg: Any,
+    seconds: float | None,
+    workers: int,
+    out: Path | None,
+    json_: bool,
+    exact_calibration: bool,
 ) -> None:
     from flexfence.evaluation.campaign import CAMPAIGN_SECONDS, run_campaign
     from flexfence.evaluation.campaign_report import format_table, write_outputs
@@ -1018,6 +1060,7 @@ def _evaluate_campaign(
             seconds=CAMPAIGN_SECONDS if seconds is None else seconds,
             workers=workers,
             progress=progress,
+            exact_calibration=exact_calibration,
         )
     finally:
         for bar in bars:
@@ -1029,6 +1072,7 @@ def _evaluate_campaign(
         data.pop("runs")
         typer.echo(json.dumps(data, sort_keys=True))
         return
+    typer.echo(f"calibrations: {_CALIBRATION_LABELS.get(result.calibration, result.calibration)}")
     typer.echo(format_table(result))
     if out is not None:
         typer.echo(f"wrote table, campaign.json, scenarios/ and plots to {out}")
