@@ -25,7 +25,7 @@ from flexfence.evaluation import campaign
 from flexfence.evaluation.calibration_score import workspace_error_m
 from flexfence.evaluation.incursions import empty_cell
 from flexfence.geometry.calibration_file import CalibrationRecord
-from flexfence.runtime import components, lockstep
+from flexfence.runtime import builder, components, lockstep
 from flexfence.runtime.components import acquire_background_sim, acquire_calibration_sim
 from flexfence.sim.scenario import Scenario
 from flexfence.sim.world import SimWorld
@@ -60,13 +60,13 @@ def calibrations_of_a_lockstep(
 ) -> list[CalibrationRecord]:
     """The calibrations a lock-step run builds its perception from."""
     seen: list[list[CalibrationRecord]] = []
-    build = lockstep.build_cell_perception
+    build = builder.build_cell_perception
 
     def recording(config: CellConfig, bgs: Any, calibrations: Any, method: Any) -> Any:
         seen.append(list(calibrations))
         return build(config, bgs, calibrations, method)
 
-    monkeypatch.setattr(lockstep, "build_cell_perception", recording)
+    monkeypatch.setattr(builder, "build_cell_perception", recording)
     lockstep.Lockstep(
         empty_cell(),
         CONFIG,

@@ -130,6 +130,7 @@ class _ResettablePlanner:
     """A fake planner whose operator reset is refused once, then accepted."""
 
     latched = False
+    latch_reason = ""
 
     def __init__(self) -> None:
         self.resets = 0

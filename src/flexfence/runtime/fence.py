@@ -50,8 +50,14 @@ def check_data_files(
     calibration: CalibrationRecord | None,
     *,
     calibration_required: bool,
+    calibration_tolerance_m: float | None = None,
 ) -> dict[str, str]:
-    """Problems with the data files for ``camera``: ``{"background": reason, ...}``."""
+    """Problems with the data files for ``camera``: ``{"background": reason, ...}``.
+
+    ``calibration_tolerance_m``: a calibration whose predicted work-space error is above it
+    is refused with the figure (``CalibrationRecord.check_tolerance``; the perception's
+    robot-pixel tolerance assumes it, ``perception.calibration_error_m``).
+    """
     problems: dict[str, str] = {}
     if background is None:
         problems["background"] = "no background: acquire one (flexfence run does at start)"
@@ -68,6 +74,11 @@ def check_data_files(
             calibration.check_camera(camera)
         except DataFileError as exc:
             problems["calibration"] = f"calibration refused: {exc}"
+        else:
+            if calibration_tolerance_m is not None:
+                too_poor = calibration.check_tolerance(calibration_tolerance_m)
+                if too_poor is not None:
+                    problems["calibration"] = too_poor
     return problems
 
 
@@ -77,6 +88,7 @@ def check_cameras_data_files(
     calibrations: Sequence[CalibrationRecord | None],
     *,
     calibration_required: bool,
+    calibration_tolerance_m: float | None = None,
 ) -> dict[str, str]:
     """:func:`check_data_files` for every camera perception uses, the first first: its
     keys bare (``background``), the others' with the camera id (``background:cam1``). A
@@ -88,6 +100,7 @@ def check_cameras_data_files(
             backgrounds[j] if j < len(backgrounds) else None,
             calibrations[j] if j < len(calibrations) else None,
             calibration_required=calibration_required,
+            calibration_tolerance_m=calibration_tolerance_m,
         )
         suffix = "" if j == 0 else f":{camera.camera_id}"
         problems.update({f"{key}{suffix}": why for key, why in found.items()})

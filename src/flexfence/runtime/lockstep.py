@@ -44,15 +44,13 @@ from flexfence.planning.command import Command
 from flexfence.robot import kinematics
 from flexfence.robot.motion import MotionConfig, MotionCore, MotionState, Phase
 from flexfence.robot.state import RobotState
+from flexfence.runtime.builder import build_fence
 from flexfence.runtime.components import (
     GoalCounter,
     acquire_background_sim,
-    build_cell_perception,
     cell_calibrations,
-    make_planner,
     perceiving_cameras,
 )
-from flexfence.runtime.fence import Fence, check_cameras_data_files
 from flexfence.runtime.inprocess import InProcessLink
 from flexfence.runtime.settings import RuntimeSettings
 from flexfence.runtime.stages import LinkCommand
@@ -187,40 +185,29 @@ class Lockstep:
         core = self.core
         self.world.joint_source = lambda t_s: core.sync(t_s).q_rad
         self.link = InProcessLink(core, self.clock)
-        problems = {}
-        if not own_data:
-            problems = check_cameras_data_files(
-                [self.world.cameras[k].model for k in self.camera_indices],
-                backgrounds,
-                calibrations,
-                calibration_required=robot_method == "model",
-            )
-        if perception is None and not problems:
-            perception = build_cell_perception(
-                config, [b for b in backgrounds if b is not None], calibrations, robot_method
-            )
-        if planner is None:
-            planner = make_planner(config, calibrations[0], mode, scenario)
-        self.planner = planner
         self.link_period_s = config.robot.loop_period_ms / 1000.0
-        self.fence = Fence(
-            camera=cam.model,
+        self.fence = build_fence(
+            config,
+            scenario,
+            mode=mode,
+            robot_method=robot_method,
+            cameras=[self.world.cameras[k].model for k in self.camera_indices],
+            backgrounds=backgrounds,
+            calibrations=calibrations,
             client=self.link,
-            perception=perception,
-            planner=planner,
             clock=self.clock,
             frame_period_s=self.period_s,
-            max_frame_age_s=config.perception.max_frame_age_s,
-            link_period_s=self.link_period_s,
-            stop_reaction_s=config.robot.stop_reaction_ms / 1000.0,
             settings=self.settings,
-            problems=problems,
+            perception=perception,
+            planner=planner,
+            own_data=own_data,
         )
+        self.planner = self.fence.planner_impl
         self.truth_sink = truth_sink
         self._held: list[LinkCommand] = []
         self.fence.planner.submit = self._held.append
         self.arrivals = 0
-        self.goals = GoalCounter(planner)
+        self.goals = GoalCounter(self.planner)
         self._last_phase = core.state.phase
         self.camera_running = True
 

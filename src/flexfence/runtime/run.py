@@ -32,15 +32,14 @@ from flexfence.perception.background import Background
 from flexfence.robot import kinematics
 from flexfence.robot.client import RobotClient
 from flexfence.robot.state import RobotState
+from flexfence.runtime.builder import build_fence
 from flexfence.runtime.components import (
     GoalCounter,
     acquire_background_sim,
-    build_cell_perception,
-    make_planner,
     perceiving_cameras,
 )
 from flexfence.runtime.exchange import Entry, Exchange
-from flexfence.runtime.fence import Fence, check_cameras_data_files
+from flexfence.runtime.fence import Fence
 from flexfence.runtime.settings import RuntimeSettings
 from flexfence.runtime.simcell import SimCell
 from flexfence.runtime.threaded import SHUTDOWN, RecorderLike, Runtime
@@ -288,37 +287,27 @@ class LiveRun:
             self.client.connect()
         except DeviceError:
             log.warning("controller %s:%d not reachable at start; the link retries", host, port)
-        camera = self.cell.camera.camera
         indices = self.cell.camera.camera_indices
-        # More than one camera perceives only with the model method, which needs them all.
-        problems = check_cameras_data_files(
-            [self.cell.world.cameras[k].model for k in indices],
-            data.backgrounds,
-            data.calibrations,
-            calibration_required=len(indices) > 1,
+        # The same builder as the lock-step evaluation's (runtime.builder).
+        self.fence = build_fence(
+            config,
+            scenario,
+            mode=mode,
+            robot_method=None,
+            cameras=[self.cell.world.cameras[k].model for k in indices],
+            backgrounds=data.backgrounds,
+            calibrations=data.calibrations,
+            client=self.client,
+            clock=self.clock,
+            frame_period_s=self.cell.camera.period_s,
+            settings=settings,
+            exchange=self.exchange,
         )
-        perception = None
-        if not problems:
-            perception = build_cell_perception(config, data.backgrounds, data.calibrations)
-        planner = make_planner(config, data.calibration, mode, scenario)
-        self.planner = planner
+        planner = self.planner = self.fence.planner_impl
+        perception = None if self.fence.perception is None else self.fence.perception.perception
         primary = getattr(perception, "primary", perception)
         took = warm_up(perception, planner, data.backgrounds, getattr(primary, "arm", None) or ARM)
         log.debug("perception and planner warmed up in %.1f ms", took * 1e3)
-        self.fence = Fence(
-            camera=camera,
-            client=self.client,
-            perception=perception,
-            planner=planner,
-            clock=self.clock,
-            frame_period_s=self.cell.camera.period_s,
-            max_frame_age_s=config.perception.max_frame_age_s,
-            link_period_s=config.robot.loop_period_ms / 1000.0,
-            stop_reaction_s=config.robot.stop_reaction_ms / 1000.0,
-            settings=settings,
-            problems=problems,
-            exchange=self.exchange,
-        )
         self._fence = self.fence
         self.goals = GoalCounter(planner)
         self.exchange.subscribe("command", self._count_goals)
