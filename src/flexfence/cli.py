@@ -1020,6 +1020,61 @@ def _evaluate_campaign(
         typer.echo(f"wrote table, campaign.json, scenarios/ and plots to {out}")
 
 
+# --- coverage ----------------------------------------------------------------------
+
+
+@app.command()
+def coverage(
+    config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
+    data_dir: Annotated[
+        Path,
+        typer.Option(help="Where flexfence run keeps each camera's background and calibration."),
+    ] = Path(".flexfence"),
+    acquire: Annotated[
+        bool,
+        typer.Option(
+            "--acquire",
+            help="Acquire the backgrounds in the simulated cell, with the simulation's exact "
+            "calibration, instead of loading the data files.",
+        ),
+    ] = False,
+    frames: Annotated[
+        int | None,
+        typer.Option(
+            help="Background frames with --acquire (default perception.background_frames)."
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the simulated cameras with --acquire.")] = 0,
+    out: Annotated[
+        Path, typer.Option(help="Write the picture of the cell from above (PNG) here.")
+    ] = Path("coverage.png"),
+    json_: Annotated[
+        bool, typer.Option("--json", help="Print the report as one JSON object.")
+    ] = False,
+) -> None:
+    """Commissioning check: where the cameras monitor the cell, and where a person could wait
+    unseen within the protective separation distance of the robot's reach (docs/coverage.md).
+
+    Exits 0 when no such space is found, 1 when some is (the report says where).
+    """
+    from flexfence.evaluation.coverage import cell_coverage, write_coverage_png
+
+    if frames is not None and frames < 1:
+        raise ConfigError(f"--frames must be at least 1, got {frames}")
+    result = cell_coverage(
+        _load_config(config), data_dir, acquire=acquire, seed=seed, frames=frames
+    )
+    write_coverage_png(result.space, result.report, result.camera_positions_m, out)
+    if json_:
+        typer.echo(json.dumps({**result.report.to_json(), "picture": str(out)}, sort_keys=True))
+    else:
+        for line in result.report.lines():
+            typer.echo(line)
+        typer.echo(f"wrote {out}")
+    if not result.report.passed:
+        raise SystemExit(1)
+
+
 # --- bench -------------------------------------------------------------------------
 
 

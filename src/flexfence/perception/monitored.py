@@ -704,15 +704,15 @@ def _hiding_places(
 
     A spot's body is the disc of ``body_radius_m`` around it from the floor up to
     as high as every voxel of the disc is ``open_space``; it hides when that is at
-    least ``crouch_height_m`` (or the whole grid). Beyond the grid's sides the
-    disc is not checked (a person may stand at the open front).
+    least ``crouch_height_m`` (or the whole grid). The disc must lie inside the
+    grid: a volume with an open side where people may stand includes that space.
     """
     nz = open_space.shape[2]
     run = np.cumprod(open_space, axis=2, dtype=np.int32).sum(axis=2)  # open voxels from floor
     n = math.ceil(body_radius_m / voxel_m - 1e-9)
     dy, dx = np.mgrid[-n : n + 1, -n : n + 1]
     disc = dx * dx + dy * dy <= (body_radius_m / voxel_m) ** 2 + 1e-9
-    height = ndimage.minimum_filter(run, footprint=disc, mode="constant", cval=nz)
+    height = ndimage.minimum_filter(run, footprint=disc, mode="constant", cval=0)
     need = min(nz, math.ceil(crouch_height_m / voxel_m - 1e-9))
     hiding = height >= max(need, 1)
     # Each spot's body: its whole disc, up to the spot's height.
