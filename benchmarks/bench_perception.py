@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import sys
 
-from flexfence.benchmarking.perception import run_stages
+from flexfence.benchmarking.perception import measure_monitored_space, run_stages
 
 LIMITS_MS = {"176x144": 1.0, "640x480": 10.0}
 
@@ -24,6 +24,9 @@ def main() -> int:
         print(f"  {'total':<16} {stages['total']:8.3f}")
         print(f"  {'wall (call)':<16} {stages['wall']:8.3f}")
     figures = {f"perception_{size}_ms": stages["wall"] for size, stages in results.items()}
+    figures["monitored_space_ms"] = measure_monitored_space()
+    ms = figures["monitored_space_ms"]
+    print(f"monitored space query (default cell, both cameras): {ms:.3f} ms")
     print(json.dumps(figures))
     return 0
 

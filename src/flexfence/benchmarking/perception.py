@@ -201,6 +201,50 @@ def measure_fused(repeats: int = 3, n_frames: int = 30) -> float:
     return float(np.median(walls))
 
 
+def measure_monitored_space(repeats: int = 200) -> float:
+    """Median milliseconds of one per-frame query of the default cell's monitored-space model
+    (``MonitoredSpace.link_distances``: every capsule of the arm against the possibly
+    occupied space of both cameras), over the poses of the robot's background sweep.
+
+    The model is built from 20-frame backgrounds of the simulated cell with the exact
+    calibration (the query's cost does not depend on them).
+    """
+    from flexfence.config import CellConfig
+    from flexfence.evaluation.coverage import build_cell_space
+    from flexfence.perception.robot_model import capsules_in_camera
+    from flexfence.robot.kinematics import link_capsules
+    from flexfence.runtime.components import (
+        acquire_background_sim,
+        empty_cell,
+        truth_calibration,
+    )
+    from flexfence.sim.scenario import load_builtin
+    from flexfence.sim.world import SimWorld
+
+    config = CellConfig()
+    scenario = load_builtin("shift")
+    world = SimWorld(empty_cell(scenario), config, seed=0)
+    calibrations = [truth_calibration(world, k) for k in range(len(config.cameras))]
+    backgrounds = [
+        acquire_background_sim(scenario, config, seed=0, calibration=c, camera_index=k, n_frames=20)
+        for k, c in enumerate(calibrations)
+    ]
+    space = build_cell_space(config, calibrations, backgrounds, arm=world.arm)
+    poses = [
+        capsules_in_camera(link_capsules(world.arm, world.robot_joints_at(0.25 * i)), np.eye(4))
+        for i in range(40)
+    ]
+    for caps in poses[:5]:  # warm-up
+        space.link_distances(caps)
+    times = []
+    for i in range(repeats):
+        caps = poses[i % len(poses)]
+        t0 = time.perf_counter()
+        space.link_distances(caps)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
 def run() -> dict[str, float]:
     """Median full-pipeline milliseconds per frame at 176x144 and 640x480, on one core.
 
@@ -221,6 +265,7 @@ def run() -> dict[str, float]:
                 logger.info("perception model %dx%d %-16s %.3f ms", width, height, stage, ms)
             figures[f"perception_model_{width}x{height}_ms"] = stages["wall"]
         figures["perception_model_2cams_176x144_ms"] = measure_fused()
+        figures["monitored_space_ms"] = measure_monitored_space()
         return figures
     finally:
         cv2.setNumThreads(threads)
