@@ -314,6 +314,14 @@ class PerceptionConfig(_Frozen):
         "surface. The fixed base does not count. A number: instead, every visible point "
         "this near (m) a moving link's capsule. chosen: the tolerance; no thesis figure.",
     )
+    monitored_space: bool = Field(
+        True,
+        description="Model method: space inside the cell that no camera monitors and where a "
+        "person could wait unseen (and reach from there) is possibly occupied: each link's "
+        "separation is at most its distance to it (flexfence.perception.monitored, "
+        "docs/coverage.md; ARCHITECTURE.md, failing safe). Needs every camera's calibration "
+        "and background. chosen: on; off only to compare.",
+    )
     separation_horizon_m: float = Field(
         2.5,
         gt=0.0,

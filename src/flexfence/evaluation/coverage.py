@@ -32,24 +32,12 @@ from numpy.typing import NDArray
 from flexfence.config import CellConfig
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.perception.background import Background
-from flexfence.perception.monitored import CellVolume, MonitoredSpace
+from flexfence.perception.monitored import MonitoredSpace
 from flexfence.robot import kinematics
+from flexfence.runtime.components import build_cell_space
 
 #: Height bands of the report and the picture (m above the floor).
 BANDS_M: tuple[tuple[float, float], ...] = ((0.0, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 2.0))
-
-
-def cell_volume(config: CellConfig) -> CellVolume:
-    """The simulated cell's volume: the floor between its three walls and its open front,
-    up to the walls' height (``flexfence.sim.layout.CellLayout``), robot base frame."""
-    from flexfence.sim.layout import CellLayout
-
-    layout = CellLayout(wall_height_m=config.sim.wall_height_m)
-    return CellVolume(
-        (layout.back_x_m, layout.front_x_m),
-        (layout.right_y_m, layout.left_y_m),
-        (0.0, layout.wall_height_m),
-    )
 
 
 def arm_reach_m(arm: kinematics.ArmModel) -> float:
@@ -61,42 +49,6 @@ def arm_reach_m(arm: kinematics.ArmModel) -> float:
         + math.hypot(arm.dh_a_m[2], arm.dh_d_m[3])
         + arm.dh_d_m[5]
         + float(np.linalg.norm(arm.tool_offset_m))
-    )
-
-
-def build_cell_space(
-    config: CellConfig,
-    calibrations: Sequence[CalibrationRecord],
-    backgrounds: Sequence[Background],
-    *,
-    volume: CellVolume | None = None,
-    arm: kinematics.ArmModel | None = None,
-) -> MonitoredSpace:
-    """The monitored-space model of ``config``'s cameras (one calibration and background
-    each, in ``config.cameras`` order); the volume defaults to :func:`cell_volume`.
-
-    The surface band's tolerance is the offset filter's (``perception.offset_mm``).
-    """
-    from flexfence.sim.camera import camera_model_from_config
-
-    if not (len(calibrations) == len(backgrounds) == len(config.cameras)):
-        raise ValueError(
-            f"one calibration and background per configured camera needed: "
-            f"{len(config.cameras)} cameras, {len(calibrations)} calibrations, "
-            f"{len(backgrounds)} backgrounds"
-        )
-    arm = arm or kinematics.default_arm()
-    cameras = [camera_model_from_config(c) for c in config.cameras]
-    for camera, calibration in zip(cameras, calibrations, strict=True):
-        calibration.check_camera(camera)
-    return MonitoredSpace.build(
-        cameras,
-        [c.T_robot_camera for c in calibrations],
-        backgrounds,
-        volume or cell_volume(config),
-        tolerance_m=config.perception.offset_mm / 1000.0,
-        base_radius_m=arm.base_radius_m,
-        base_height_m=arm.base_height_m,
     )
 
 

@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from flexfence.frames import Frame
 from flexfence.geometry.capsules import Capsule
 from flexfence.perception import robot_model as rm
+from flexfence.perception.monitored import MonitoredSpace, lower_by_space
 from flexfence.perception.pipeline import PerceptionPipeline, PerceptionResult, Stages
 from flexfence.robot.kinematics import FIXED_CAPSULES, link_capsules
 from flexfence.robot.state import RobotState
@@ -212,7 +213,12 @@ class CameraFusion:
         robot method (the thesis's method is defined for the overhead camera only).
     """
 
-    def __init__(self, pipelines: Sequence[PerceptionPipeline]) -> None:
+    def __init__(
+        self,
+        pipelines: Sequence[PerceptionPipeline],
+        monitored_space: MonitoredSpace | None = None,
+    ) -> None:
+        self.monitored_space = monitored_space
         if len(pipelines) < 2:
             raise ValueError("CameraFusion needs two or more cameras; use the pipeline itself")
         ids = [p.camera.camera_id for p in pipelines]
@@ -267,4 +273,7 @@ class CameraFusion:
         capsules = None
         if robot_state is not None:
             capsules = link_capsules(self.primary.arm, robot_state.q_rad)
-        return fuse_results(results, capsules, horizon_m=self.primary.config.separation_horizon_m)
+        fused = fuse_results(results, capsules, horizon_m=self.primary.config.separation_horizon_m)
+        if self.monitored_space is not None and capsules is not None:
+            fused = lower_by_space(fused, self.monitored_space, capsules)
+        return fused

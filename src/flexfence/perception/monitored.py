@@ -54,19 +54,26 @@ voxel of the region, :func:`link_distances_reference`).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, NamedTuple, TypeVar
+from typing import Literal, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
 from flexfence.frames import CameraModel
+from flexfence.geometry.capsules import Capsule
 from flexfence.perception.background import Background
-from flexfence.perception.robot_model import CameraCapsules, points_capsule_distances
+from flexfence.perception.robot_model import (
+    CameraCapsules,
+    capsules_in_camera,
+    points_capsule_distances,
+)
+from flexfence.robot.kinematics import FIXED_CAPSULES
 
 F64 = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -749,3 +756,63 @@ def _within_reach(
 def _readonly(array: ArrayT) -> ArrayT:
     array.setflags(write=False)
     return array
+
+
+class _SeparationFields(Protocol):
+    """The fields of a perception result (one camera's or a fused one) this lowers."""
+
+    @property
+    def separation_m(self) -> float: ...
+    @property
+    def link_separation_m(self) -> NDArray[np.float64]: ...
+    @property
+    def link_robot_point_m(self) -> NDArray[np.float64]: ...
+    @property
+    def link_object_point_m(self) -> NDArray[np.float64]: ...
+
+
+R = TypeVar("R", bound=_SeparationFields)
+
+
+def lower_by_space(result: R, space: MonitoredSpace, capsules: Sequence[Capsule]) -> R:
+    """``result`` with every link's separation lowered to its distance from the space a
+    person could occupy unseen (:class:`~flexfence.perception.monitored.MonitoredSpace`,
+    region ``reachable``; ARCHITECTURE.md: space no camera monitors is possibly
+    occupied), and ``separation_m`` the smallest over the moving links again.
+
+    ``capsules``: the robot's capsules in the robot base frame at the capture time.
+    """
+    stacked = capsules_in_camera(capsules, np.eye(4))
+    space_d = space.link_distances(stacked, "reachable")
+    links = np.array(result.link_separation_m, np.float64)
+    robot_points = np.array(result.link_robot_point_m, np.float64)
+    object_points = np.array(result.link_object_point_m, np.float64)
+    nearer = space_d.distance_m < links
+    if not nearer.any():
+        return result
+    links[nearer] = space_d.distance_m[nearer]
+    robot_points[nearer] = space_d.robot_point_m[nearer]
+    object_points[nearer] = space_d.space_point_m[nearer]
+    moving = np.array([c.name not in FIXED_CAPSULES for c in capsules])
+    candidates = np.where(moving, links, np.inf)
+    k = int(np.argmin(candidates))
+    separation, robot_point, object_point = result.separation_m, None, None
+    if math.isfinite(float(candidates[k])) and not (
+        math.isfinite(separation) and separation <= float(candidates[k])
+    ):
+        separation = float(candidates[k])
+        robot_point, object_point = robot_points[k].copy(), object_points[k].copy()
+    for array in (links, robot_points, object_points):
+        array.setflags(write=False)
+    changes: dict[str, object] = {
+        "link_separation_m": links,
+        "link_robot_point_m": robot_points,
+        "link_object_point_m": object_points,
+    }
+    if robot_point is not None:
+        changes.update(
+            separation_m=separation,
+            closest_robot_point_m=robot_point,
+            closest_object_point_m=object_point,
+        )
+    return dataclasses.replace(result, **changes)  # type: ignore[type-var]

@@ -39,6 +39,7 @@ from flexfence.perception.background import Background
 from flexfence.perception.collision import CollisionDetector
 from flexfence.perception.display import distance_to_bgr, equalise_histogram
 from flexfence.perception.intrusion import IntrusionDetector
+from flexfence.perception.monitored import MonitoredSpace, lower_by_space
 from flexfence.perception.proximity import (
     metric_distance_m,
     proximity_px,
@@ -325,6 +326,10 @@ class PerceptionPipeline:
             self._reachable = ReachableSpace(camera.shape, self.base.centre_pixel)
         self.stages = stages or Stages()
         self._collisions = CollisionDetector()
+        self.monitored_space: MonitoredSpace | None = None
+        """Model method, one camera: the space it does not monitor lowers each link's
+        separation (:func:`~flexfence.perception.monitored.lower_by_space`); set by the
+        runtime's builder (a fused perception applies it once, after fusing)."""
 
     @property
     def offset_flagged(self) -> bool:
@@ -348,7 +353,7 @@ class PerceptionPipeline:
             )
         q = None if robot_state is None else robot_state.q_rad
         speed = 0.0 if robot_state is None else robot_state.tcp_speed_m_s
-        return self.process_arrays(
+        result = self.process_arrays(
             frame.distance,
             frame.amplitude,
             seq=frame.seq,
@@ -356,6 +361,9 @@ class PerceptionPipeline:
             robot_q_rad=q,
             robot_speed_m_s=speed,
         )
+        if self.monitored_space is not None and q is not None and self.robot_method == "model":
+            result = lower_by_space(result, self.monitored_space, link_capsules(self.arm, q))
+        return result
 
     def robot_image(self, q_rad: NDArray[np.float64]) -> rm.ModelImage:
         """The robot's expected image at joints ``q_rad`` (6,) rad (needs the calibration)."""

@@ -21,6 +21,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -40,6 +41,7 @@ from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.geometry.transforms import apply_transform, invert_transform
 from flexfence.perception.background import Background, BackgroundBuilder
 from flexfence.perception.fusion import OTHER_CAMERA_STAGES, CameraFusion
+from flexfence.perception.monitored import CellVolume, MonitoredSpace
 from flexfence.perception.pipeline import PerceptionPipeline, Stages
 from flexfence.perception.robot_model import capsules_in_camera, render_depth
 from flexfence.planning.planner import Planner
@@ -126,10 +128,17 @@ def build_cell_perception(
         )
         for j, (k, bg, cal) in enumerate(zip(indices, backgrounds, calibrations, strict=True))
     ]
+    space = None
+    model = pipelines[0].robot_method == "model"
+    if model and config.perception.monitored_space and len(indices) == len(config.cameras):
+        usable = [c for c in calibrations if c is not None]
+        if len(usable) == len(calibrations):
+            space = build_cell_space(config, usable, list(backgrounds))
     if len(pipelines) == 1:
+        pipelines[0].monitored_space = space
         return pipelines[0]
     try:
-        return CameraFusion(pipelines)
+        return CameraFusion(pipelines, monitored_space=space)
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
 
@@ -423,3 +432,71 @@ def cell_calibrations(
                 record = acquire_calibration_sim(config, seed=seed, camera_index=k)
         out.append(record)
     return out
+
+
+def cell_volume(config: CellConfig) -> CellVolume:
+    """The simulated cell's volume: the floor between its three walls and its open front,
+    up to the walls' height (``flexfence.sim.layout.CellLayout``), robot base frame."""
+    from flexfence.sim.layout import CellLayout
+
+    layout = CellLayout(wall_height_m=config.sim.wall_height_m)
+    return CellVolume(
+        (layout.back_x_m, layout.front_x_m),
+        (layout.right_y_m, layout.left_y_m),
+        (0.0, layout.wall_height_m),
+    )
+
+
+def build_cell_space(
+    config: CellConfig,
+    calibrations: Sequence[CalibrationRecord],
+    backgrounds: Sequence[Background],
+    *,
+    volume: CellVolume | None = None,
+    arm: kinematics.ArmModel | None = None,
+) -> MonitoredSpace:
+    """The monitored-space model of ``config``'s cameras (one calibration and background
+    each, in ``config.cameras`` order); the volume defaults to :func:`cell_volume`.
+
+    The surface band's tolerance is the offset filter's (``perception.offset_mm``).
+    """
+    from flexfence.sim.camera import camera_model_from_config
+
+    if not (len(calibrations) == len(backgrounds) == len(config.cameras)):
+        raise ValueError(
+            f"one calibration and background per configured camera needed: "
+            f"{len(config.cameras)} cameras, {len(calibrations)} calibrations, "
+            f"{len(backgrounds)} backgrounds"
+        )
+    arm = arm or kinematics.default_arm()
+    cameras = [camera_model_from_config(c) for c in config.cameras]
+    for camera, calibration in zip(cameras, calibrations, strict=True):
+        calibration.check_camera(camera)
+    # Building takes seconds; the same cell, calibrations and backgrounds give the same model.
+    digest = hashlib.sha256()
+    digest.update(json.dumps([c.model_dump(mode="json") for c in config.cameras]).encode())
+    digest.update(repr((config.perception.offset_mm, config.sim.wall_height_m, volume)).encode())
+    for calibration, background in zip(calibrations, backgrounds, strict=True):
+        digest.update(np.ascontiguousarray(calibration.T_robot_camera, np.float64).tobytes())
+        digest.update(np.ascontiguousarray(background.distance_m).tobytes())
+        digest.update(np.ascontiguousarray(background.minimum_m).tobytes())
+        digest.update(np.ascontiguousarray(background.unusable).tobytes())
+    key = digest.hexdigest()
+    cached = _SPACES.get(key)
+    if cached is not None:
+        return cached
+    space = MonitoredSpace.build(
+        cameras,
+        [c.T_robot_camera for c in calibrations],
+        backgrounds,
+        volume or cell_volume(config),
+        tolerance_m=config.perception.offset_mm / 1000.0,
+        base_radius_m=arm.base_radius_m,
+        base_height_m=arm.base_height_m,
+    )
+    _SPACES[key] = space
+    return space
+
+
+_SPACES: dict[str, MonitoredSpace] = {}
+"""Monitored-space models built in this process, by what they were built from."""
