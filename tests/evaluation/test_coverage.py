@@ -16,11 +16,11 @@ from flexfence.evaluation.coverage import (
     BANDS_M,
     arm_reach_m,
     cell_coverage,
-    cell_volume,
     coverage_report,
     protective_separation_at_rest_m,
 )
 from flexfence.robot.kinematics import default_arm
+from flexfence.runtime.components import cell_volume
 
 
 def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:

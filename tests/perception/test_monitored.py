@@ -265,8 +265,11 @@ def test_build_refuses_mismatched_inputs() -> None:
 @pytest.fixture(scope="module")
 def default_cell() -> MonitoredSpace:
     from flexfence.config import CellConfig
-    from flexfence.evaluation.coverage import build_cell_space
-    from flexfence.runtime.components import acquire_background_sim, truth_calibration
+    from flexfence.runtime.components import (
+        acquire_background_sim,
+        build_cell_space,
+        truth_calibration,
+    )
     from flexfence.sim.scenario import load_builtin
     from flexfence.sim.world import SimWorld
 

@@ -224,6 +224,11 @@ def test_static_zones() -> None:
     assert make("static-zones").step(at(2.5), state_at_tcp(TCP), 0.0).speed_fraction == 0.3
     cmd = make("static-zones").step(at(2.0), state_at_tcp(TCP), 0.0)
     assert cmd.stop and "protective" in cmd.reason
+    # Nothing seen in any field, but space no camera monitors 0.5 m from the tool: the
+    # separation monitoring still stops the robot.
+    hidden = replace(person_at((-0.5, 0.0, 0.0), 0.5), object_points_m=np.zeros((0, 3), np.float32))
+    cmd = make("static-zones").step(hidden, state_at_tcp(TCP), 0.0)
+    assert cmd.stop and "below S_p" in cmd.reason
 
 
 def test_evasion_free_line_is_ptp_to_the_goal() -> None:

@@ -210,11 +210,11 @@ def measure_monitored_space(repeats: int = 200) -> float:
     calibration (the query's cost does not depend on them).
     """
     from flexfence.config import CellConfig
-    from flexfence.evaluation.coverage import build_cell_space
     from flexfence.perception.robot_model import capsules_in_camera
     from flexfence.robot.kinematics import link_capsules
     from flexfence.runtime.components import (
         acquire_background_sim,
+        build_cell_space,
         empty_cell,
         truth_calibration,
     )

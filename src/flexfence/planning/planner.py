@@ -8,7 +8,8 @@ work routine's goal index, the contact latch, the speed-up hold); no I/O.
 Modes (``config.planning.mode``):
 
 * ``off`` -- the work routine at full speed, no monitoring (a baseline).
-* ``static-zones`` -- fixed warning and protective fields (Thesis 2.1).
+* ``static-zones`` -- fixed warning and protective fields (Thesis 2.1) for what is seen,
+  and the separation monitoring of ``ssm`` for space no camera monitors.
 * ``speed`` -- the thesis's pixel ramp (Thesis 5.4).
 * ``ssm`` -- metric speed and separation monitoring (ISO/TS 15066 5.5.4).
 * ``evasion`` -- the evasion path (Thesis 5.5), full speed.
@@ -323,6 +324,10 @@ class Planner:
                 words = "no object" if math.isnan(px) else f"pixel distance {px:.0f} px"
                 demands.append(_Demand(now_s, f, words, {"distance_px": float(px)}))
         if mode == "static-zones":
+            # The fields judge what is seen; a person hidden where no camera looks is in no
+            # field, so the moving links' separation (which counts that space) still
+            # applies, as in ``ssm``.
+            demands.append(self._ssm(result, state, goal, move, now_s, seen_by_zones=True))
             zone = zone_speed(
                 result.object_points_m,
                 protective_m=pc.protective_field_mm / 1000.0,
@@ -557,6 +562,7 @@ class Planner:
         goal: FloatArray,
         move: MoveMode,
         now_s: float,
+        seen_by_zones: bool = False,
     ) -> _Demand:
         """Speed and separation monitoring per link (ISO/TS 15066 5.5.4.2.3).
 
@@ -566,7 +572,9 @@ class Planner:
         so the fraction is the smallest allowance over the links divided by the cap. A
         stop only where even a robot at rest is too close (S_p(0) > d_k), or where the
         creep speed would be too fast. ``goal`` and ``move`` (the commanded motion) do not
-        change the bound: it holds for any motion.
+        change the bound: it holds for any motion. ``seen_by_zones``: the static fields
+        judge the seen objects (mode ``static-zones``), so objects without a separation
+        are no reason to stop here.
         """
         del goal, move
         if result.model_mismatch:
@@ -574,7 +582,7 @@ class Planner:
         separation = float(result.separation_m)
         links = np.asarray(result.link_separation_m, np.float64)
         if math.isnan(separation) and not np.isfinite(links[list(_MOVING)]).any():
-            if len(result.object_points_m):
+            if len(result.object_points_m) and not seen_by_zones:
                 return _Demand(now_s, 0.0, "objects seen but no separation measured")
             return _Demand(now_s, 1.0, "no object")
         p = self.params
