@@ -769,6 +769,7 @@ def run(
     finally:
         live.stop()
     summary = live.summary()
+    summary["progress_relative_to_empty"] = _relative_to_empty(summary, cfg, spec, run_seed)
     if record_to is not None:
         summary["record"] = str(record_to)
         typer.echo(f"recorded to {record_to}", err=True)
@@ -776,6 +777,18 @@ def run(
         typer.echo(json.dumps(summary, sort_keys=True))
     else:
         _print_run_summary(summary)
+
+
+def _relative_to_empty(summary: dict[str, Any], cfg: Any, spec: Any, seed: int) -> float | None:
+    """The run's progress over that of the same routine in the empty cell, mode off (a
+    lock-step run without perception of up to 2 simulated minutes: a rate)."""
+    from flexfence.evaluation.oracle import empty_progress_per_min
+
+    seconds = float(summary["seconds"])
+    if seconds <= 0:
+        return None
+    baseline = empty_progress_per_min(spec, cfg, seed=seed, seconds=min(seconds, 120.0))
+    return float(summary["progress_per_min"]) / baseline if baseline > 0 else None
 
 
 def _acquisition_progress() -> Any:
@@ -912,6 +925,12 @@ def _print_run_summary(summary: dict[str, Any]) -> None:
     for key, count in sorted(summary["fault_kinds"].items()):
         typer.echo(f"  {key}: {count}")
     typer.echo(f"contacts in the world: {summary['contacts']}")
+    relative = summary.get("progress_relative_to_empty")
+    share = "" if relative is None else f", {relative:.0%} of the empty cell's"
+    typer.echo(
+        f"goals reached: {summary['goals_reached']} (progress {summary['progress_goals']:.2f}, "
+        f"{summary['progress_per_min']:.2f} a minute{share})"
+    )
     typer.echo(f"program reaction time: {dist(summary['reaction_ms'])}")
     typer.echo(f"system reaction time:  {dist(summary['system_reaction_ms'])}")
 

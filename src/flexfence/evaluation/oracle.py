@@ -118,12 +118,12 @@ class TruthPerception:
         """Nothing to forget."""
 
 
-def run_oracle(
-    scenario: Scenario, config: CellConfig, *, seed: int, seconds: float
+def run_truth(
+    scenario: Scenario, config: CellConfig, *, seed: int, seconds: float, mode: str
 ) -> list[LockstepStep]:
-    """The scenario in lock-step with :class:`TruthPerception` and the planner in ``ssm``:
-    the cell's throughput limit (module docstring). Calibrations are the exact ones (the
-    planner's borderline projection needs one; nothing here is measured)."""
+    """The scenario in lock-step with :class:`TruthPerception` and the planner in ``mode``.
+    Calibrations are the exact ones (the planner's borderline projection needs one;
+    nothing here is measured)."""
     from flexfence.runtime.components import perceiving_cameras, truth_calibration
     from flexfence.runtime.lockstep import Lockstep
     from flexfence.sim.world import SimWorld
@@ -140,10 +140,32 @@ def run_oracle(
         config,
         seed=seed,
         seconds=seconds,
-        mode="ssm",
+        mode=mode,
         robot_method="model",
         calibration=calibrations,
         perception=TruthPerception(truth_of),
         truth_sink=truths,
     )
     return list(run)
+
+
+def run_oracle(
+    scenario: Scenario, config: CellConfig, *, seed: int, seconds: float
+) -> list[LockstepStep]:
+    """The oracle: :func:`run_truth` in mode ``ssm``, the cell's throughput limit (module
+    docstring)."""
+    return run_truth(scenario, config, seed=seed, seconds=seconds, mode="ssm")
+
+
+def empty_progress_per_min(
+    scenario: Scenario, config: CellConfig, *, seed: int, seconds: float
+) -> float:
+    """``progress_per_min`` of the scenario's robot routine in the empty cell, mode ``off``:
+    productivity's 100 % (the figure ``goals_per_min_relative`` divides by), without
+    perception (in mode ``off`` nothing it finds changes the robot's motion)."""
+    from flexfence.evaluation.campaign import work_goals
+    from flexfence.evaluation.metrics import progress_per_min
+
+    empty = scenario.model_copy(update={"people": [], "objects": []})
+    steps = run_truth(empty, config, seed=seed, seconds=seconds, mode="off")
+    return progress_per_min(steps, work_goals(config, scenario))
