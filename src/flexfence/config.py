@@ -646,12 +646,22 @@ class SimConfig(_Frozen):
 
 BACK_CORNER_CAMERA: dict[str, Any] = {
     "id": "cam1",
-    "position_m": (-1.5, 1.5, 2.5),
-    "look_at_m": (1.0, 0.0, 0.6),
+    "position_m": (-1.45, 1.75, 2.6),
+    "look_at_m": (0.25, 0.25, 0.0),
     "image_up_m": (0.0, 0.0, 1.0),
+    "fov_deg": (80.0, 60.0),
 }
-"""The default cell's second camera: on the back wall in its left corner, 2.5 m up,
-looking across the robot at a point 1 m in front of the base, 0.6 m above the floor."""
+"""The default cell's second camera: in the back left corner (on the back wall, 5 cm from
+the left wall), 2.6 m up, its axis 49 degrees down onto the floor beside the robot's base,
+through a wide lens (80 x 60 degrees, as the wide lenses of industrial ToF cameras; 176 x
+144 pixels of 0.45 degrees: a hand 3.5 m away covers about 3 x 6 pixels).
+
+chosen: with the overhead camera it leaves no floor spot where a crouching person is unseen
+within S_p of the arm's reach (``flexfence coverage``, docs/coverage.md): from the corner it
+sees along the right wall and across the front of the cell, which the overhead camera does
+not, and from beside and above the arm it sees a hand beneath it. Its top edge lies at
+least 15 degrees below the horizontal, so every pixel's ray ends on a wall or on the floor
+within 10 m: none looks over the walls or far out of the open front."""
 
 
 class CellConfig(_Frozen):
@@ -663,9 +673,12 @@ class CellConfig(_Frozen):
         description="The cell's cameras, the primary first: the overhead camera of the "
         "thesis (its method uses it alone) and, with the robot method 'model', any others, "
         "each with its own background and calibration, fused (flexfence.perception.fusion). "
-        "chosen: the thesis's overhead camera and one in the back corner looking across the "
-        "robot towards the open front, where people come from: it sees the robot's sides "
-        "and undersides that face them, where a hand beneath the arm is hidden from above.",
+        "chosen: the thesis's overhead camera and one in the back left corner looking down "
+        "across the robot towards the open front, where people come from "
+        "(BACK_CORNER_CAMERA): it sees the robot's sides and undersides that face them, where "
+        "a hand beneath the arm is hidden from above, and the right wall's strip and the "
+        "cell's front, which the overhead camera does not, so no person can wait unseen "
+        "within S_p of the arm's reach (flexfence coverage).",
     )
     perception: PerceptionConfig = PerceptionConfig()
     planning: PlanningConfig = PlanningConfig()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexfence.config import CellConfig
+from flexfence.config import CameraConfig, CellConfig
 from flexfence.errors import DataFileError
 from flexfence.evaluation.coverage import (
     BANDS_M,
@@ -20,7 +20,9 @@ from flexfence.evaluation.coverage import (
     coverage_report,
     protective_separation_at_rest_m,
 )
-from flexfence.robot.kinematics import default_arm
+from flexfence.perception.robot_model import capsules_in_camera
+from flexfence.planning.routine import pose_tool_down
+from flexfence.robot.kinematics import default_arm, inverse, link_capsules
 
 
 def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -43,8 +45,9 @@ def test_the_cell_volume_and_the_envelope_come_from_the_layout_and_the_arm() -> 
     assert abs(s_p - (1.6 * 0.633 + 0.048 + 0.01 * 4.12 + 0.001)) < 1e-9
 
 
-def test_the_default_cell_fails_with_its_right_wall_strip_in_the_report() -> None:
-    result = cell_coverage(CellConfig(), Path("unused"), acquire=True, frames=20)
+def test_the_overhead_camera_alone_fails_with_its_right_wall_strip_in_the_report() -> None:
+    overhead = CellConfig(cameras=[CameraConfig()])
+    result = cell_coverage(overhead, Path("unused"), acquire=True, frames=20)
     report = result.report
     assert not report.passed and report.within_m3 > 0
     assert report.protective_separation_m > 1.0
@@ -61,6 +64,27 @@ def test_the_default_cell_fails_with_its_right_wall_strip_in_the_report() -> Non
     assert far.within_m3 <= report.within_m3
 
 
+def test_the_default_cell_passes_and_its_routine_keeps_s_p_from_possibly_occupied_space() -> None:
+    config = CellConfig()
+    result = cell_coverage(config, Path("unused"), acquire=True, frames=20)
+    report = result.report
+    assert report.passed and report.within_m3 == 0.0
+    assert all(band.volume_m3 == 0.0 and band.nearest_m is None for band in report.bands)
+    assert "PASS" in "\n".join(report.lines())
+    # Possibly occupied space is left only in the front right corner, beyond S_p.
+    assert report.nearest_m is not None and report.nearest_m > report.protective_separation_m
+    assert report.nearest_point_m is not None and report.nearest_point_m[0] > 2.0
+    # The moving links at each of the routine's goals are farther than S_p from it, so
+    # the empty cell does not hold the robot back.
+    arm = default_arm()
+    for goal_mm in config.planning.goals_mm:
+        pose = pose_tool_down(np.asarray(goal_mm) / 1000.0)
+        for solution in inverse(arm, pose):
+            caps = capsules_in_camera(link_capsules(arm, solution.q_rad), np.eye(4))
+            moving = result.space.link_distances(caps).distance_m[1:]
+            assert moving.min() > report.protective_separation_m
+
+
 def test_missing_data_files_say_what_to_do(tmp_path: Path) -> None:
     try:
         cell_coverage(CellConfig(), tmp_path)
@@ -70,7 +94,7 @@ def test_missing_data_files_say_what_to_do(tmp_path: Path) -> None:
         raise AssertionError("missing data files were not refused")
 
 
-def test_the_command_loads_saved_data_files_writes_the_picture_and_exits_1(
+def test_the_command_loads_saved_data_files_writes_the_picture_and_exits_by_the_verdict(
     tmp_path: Path,
 ) -> None:
     from flexfence.geometry.calibration_file import save_calibration
@@ -92,12 +116,17 @@ def test_the_command_loads_saved_data_files_writes_the_picture_and_exits_1(
         )
         save_background(background, data / f"background-{camera.id}.npz")
     done = _run("coverage", "--json", "--out", "cov.png", cwd=tmp_path)
-    assert done.returncode == 1, done.stderr
+    assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
-    assert report["passed"] is False and report["cameras"] == ["cam0", "cam1"]
+    assert report["passed"] is True and report["cameras"] == ["cam0", "cam1"]
     assert report["source"].startswith("data files in")
     assert np.isclose(report["protective_separation_m"], 1.103, atol=1e-3)
     png = (tmp_path / "cov.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    # The overhead camera alone leaves the right wall's strip: exit 1.
+    (tmp_path / "overhead.toml").write_text('[[cameras]]\nid = "cam0"\n')
+    alone = _run("coverage", "--config", "overhead.toml", "--out", "cov.png", cwd=tmp_path)
+    assert alone.returncode == 1, alone.stderr
+    assert "FAIL" in alone.stdout and "a person can wait there unseen" in alone.stdout
     bad = _run("coverage", "--data-dir", "nowhere", cwd=tmp_path)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--acquire" in bad.stderr

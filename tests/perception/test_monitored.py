@@ -8,7 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
+from flexfence.config import CameraConfig
 from flexfence.frames import CameraModel
 from flexfence.perception.background import Background
 from flexfence.perception.monitored import (
@@ -262,15 +264,14 @@ def test_build_refuses_mismatched_inputs() -> None:
 # --- the default simulated cell ---------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def default_cell() -> MonitoredSpace:
+def _cell_space(cameras: list[CameraConfig] | None = None) -> MonitoredSpace:
     from flexfence.config import CellConfig
     from flexfence.evaluation.coverage import build_cell_space
     from flexfence.runtime.components import acquire_background_sim, truth_calibration
     from flexfence.sim.scenario import load_builtin
     from flexfence.sim.world import SimWorld
 
-    config = CellConfig()
+    config = CellConfig() if cameras is None else CellConfig(cameras=cameras)
     scenario = load_builtin("shift")
     world = SimWorld(scenario, config, seed=0)
     calibrations = [truth_calibration(world, k) for k in range(len(config.cameras))]
@@ -281,13 +282,33 @@ def default_cell() -> MonitoredSpace:
     return build_cell_space(config, calibrations, backgrounds)
 
 
-def test_the_default_cells_right_wall_strip_is_unmonitored_and_possibly_occupied(
+@pytest.fixture(scope="module")
+def default_cell() -> MonitoredSpace:
+    return _cell_space()
+
+
+def _right_wall_strip(z_m: tuple[float, float]) -> NDArray[np.float64]:
+    # Along the right wall (y = -2.2 m), beside the robot (x -0.8..0.6 m).
+    x, z = np.meshgrid(np.linspace(-0.8, 0.6, 15), np.linspace(*z_m, 15))
+    return np.stack([x.ravel(), np.full(x.size, -2.2), z.ravel()], axis=1)
+
+
+def test_the_overhead_cameras_right_wall_strip_is_unmonitored_and_possibly_occupied() -> None:
+    # The thesis's camera alone: its view ends about 1.9 m to the right of the base.
+    overhead = _cell_space([CameraConfig()])
+    strip = _right_wall_strip((0.05, 1.8))
+    assert overhead.lookup(overhead.unmonitored, strip).all()
+    assert overhead.lookup(overhead.unmonitored_reachable, strip).all()
+
+
+def test_the_default_cells_right_wall_strip_is_seen_by_the_corner_camera(
     default_cell: MonitoredSpace,
 ) -> None:
-    x, z = np.meshgrid(np.linspace(-0.8, 0.6, 15), np.linspace(0.05, 1.8, 15))
-    strip = np.stack([x.ravel(), np.full(x.size, -2.2), z.ravel()], axis=1)
-    assert default_cell.lookup(default_cell.unmonitored, strip).all()
-    assert default_cell.lookup(default_cell.unmonitored_reachable, strip).all()
+    # A person crouching there is seen (their body from 0.3 to 0.9 m), so none of the strip,
+    # at any height, is possibly occupied.
+    assert default_cell.lookup(default_cell.monitored, _right_wall_strip((0.3, 0.9))).all()
+    strip = _right_wall_strip((0.05, 1.8))
+    assert not default_cell.lookup(default_cell.unmonitored_reachable, strip).any()
 
 
 def test_the_default_cells_working_area_is_monitored(default_cell: MonitoredSpace) -> None:
