@@ -132,6 +132,11 @@ def _camera_data(
             notes.append(f"calibration loaded from {cal_path}")
         except DataFileError as exc:
             notes.append(f"calibration file refused ({exc}); calibrating again")
+        if calibration is not None:
+            too_poor = calibration.check_tolerance(config.perception.calibration_error_m)
+            if too_poor is not None:
+                notes.append(f"{too_poor}; calibrating again")
+                calibration = None
     if calibration is None:
         if progress is not None:
             progress(f"calibration {camera.camera_id}", 0, 1)
