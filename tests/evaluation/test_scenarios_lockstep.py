@@ -1,4 +1,4 @@
-"""Safety outcomes of the built-in scenarios on the real lock-step runner (issue 13).
+"""Safety outcomes of the built-in scenarios on the real lock-step runner.
 
 These need the runtime's ``run_lockstep`` with the planner modes and both
 perception methods. Every figure comes from the simulated cell's ground truth
@@ -71,25 +71,26 @@ def test_no_contact_with_a_moving_robot_in_the_safe_modes(name: str, mode: str) 
 # The touch scenario's hand reaches beneath the still wrist: the overhead camera sees
 # nothing of it for the touch's first two frames and then only its rim, within the depth
 # tolerance of the robot's surface (docs/perception.md, "More than one camera"). The
-# default cell's second camera, in the back corner, sees it; fused, the model method latches
-# in time. The thesis's method has the overhead camera alone.
+# default cell's second camera sees it; fused, the model method holds the robot in time.
+# The thesis's method has the overhead camera alone.
 @pytest.mark.parametrize("method", ROBOT_METHODS)
 @pytest.mark.parametrize("mode", FENCED_MODES)
-def test_the_touch_scenario_latches_within_two_frames(mode: str, method: str) -> None:
-    frames = _metrics("touch", mode, method).collision_latch_frames
+def test_the_touch_holds_the_stopped_robot_within_two_frames(mode: str, method: str) -> None:
+    metrics = _metrics("touch", mode, method)
+    frames = metrics.collision_latch_frames
     assert frames, "the touch scenario must touch the stopped robot"
     assert all(f is not None and f <= 2 for f in frames), frames
+    assert metrics.contacts == 0  # no motion while touched
 
 
-@pytest.mark.parametrize("mode", FENCED_MODES)
-def test_the_touch_latch_comes_with_the_hand_near_and_never_goes(mode: str) -> None:
-    # A latch before the touch is allowed only with the person within 0.2 m (issue 10).
+def _touch_steps(mode: str, **planning: object) -> list[LockstepStep]:
     scenario = load_builtin("touch")
     cell = _cell("model")
-    steps = list(
+    config = CellConfig.model_validate({"planning": planning})
+    return list(
         run_lockstep(
             scenario,
-            CellConfig(),
+            config,
             seed=scenario.seed,
             seconds=scenario.duration_s,
             mode=mode,
@@ -99,11 +100,30 @@ def test_the_touch_latch_comes_with_the_hand_near_and_never_goes(mode: str) -> N
             perception=copy.deepcopy(cell.perception),
         )
     )
+
+
+@pytest.mark.parametrize("mode", FENCED_MODES)
+def test_touching_the_stopped_robot_holds_it_without_a_latch(mode: str) -> None:
+    """ISO 10218-2: a person at the stopped robot keeps it stopped; nothing latches, so no
+    operator reset is needed once they have gone. The robot never moves while touched."""
+    steps = _touch_steps(mode)
+    assert not any(s.latched for s in steps)
+    touching = [
+        k for k, s in enumerate(steps) if min(s.truth.min_distance_robot_person().values()) <= 0
+    ]
+    assert touching
+    assert all(not steps[k].robot_truth.moving for k in touching)
+    assert _metrics("touch", mode, "model").hidden_contacts == 0
+
+
+def test_the_thesis_latch_on_any_contact_is_a_setting() -> None:
+    """``planning.contact_latch = "any"`` (Thesis 4.4.3): the touch latches, with the person
+    within 0.2 m, once, and the latch holds to the end."""
+    steps = _touch_steps("combined", contact_latch="any")
     latched = [k for k, s in enumerate(steps) if s.latched]
     assert latched and latched == list(range(latched[0], len(steps))), "one latch, kept"
     at_latch = min(steps[latched[0]].truth.min_distance_robot_person().values())
     assert at_latch <= 0.2, at_latch
-    assert _metrics("touch", mode, "model").hidden_contacts == 0
 
 
 @pytest.mark.parametrize("method", ROBOT_METHODS)

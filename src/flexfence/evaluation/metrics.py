@@ -208,7 +208,9 @@ class RunMetrics:
     min_margin_m: smallest ``separation - required separation`` while moving, m (None idem).
     collision_latch_frames: for every contact with a stopped robot (a run of contact frames
         whose first frame has the robot not moving), the frames from its first frame until the
-        first latched one (0: latched in the same frame; None: never latched).
+        fence holds the robot: the contact latch, or a stop command in force (a person at the
+        stopped robot keeps it stopped, docs/planning.md); 0: held in the same frame, None:
+        never held.
     seen_latch_frames: for the same contacts, the frames from the first frame in which the
         camera sees the touch (``truth.contact_seen``: a person surface point within
         ``SEEN_CONTACT_M`` of the robot in view) until the first latched one (0 when
@@ -582,7 +584,7 @@ def compute_metrics(
     for first, end in _runs(person_contact):
         if moving[first]:
             continue
-        later = [j for j in range(first, n) if latched[j]]
+        later = [j for j in range(first, n) if latched[j] or stop_in_force[j]]
         latch_frames.append(later[0] - first if later else None)
         in_view = [j for j in range(first, end) if seen[j]]
         if not in_view:
