@@ -647,21 +647,24 @@ class SimConfig(_Frozen):
 BACK_CORNER_CAMERA: dict[str, Any] = {
     "id": "cam1",
     "position_m": (-1.45, 1.75, 2.6),
-    "look_at_m": (0.25, 0.25, 0.0),
+    "look_at_m": (0.25, 0.0, 0.0),
     "image_up_m": (0.0, 0.0, 1.0),
-    "fov_deg": (80.0, 60.0),
+    "fov_deg": (90.0, 70.0),
 }
 """The default cell's second camera: in the back left corner (on the back wall, 5 cm from
-the left wall), 2.6 m up, its axis 49 degrees down onto the floor beside the robot's base,
-through a wide lens (80 x 60 degrees, as the wide lenses of industrial ToF cameras; 176 x
-144 pixels of 0.45 degrees: a hand 3.5 m away covers about 3 x 6 pixels).
+the left wall), 2.6 m up, its axis 47 degrees down onto the floor beside the robot's base,
+through a wide lens (90 x 70 degrees, as the wide lenses of industrial ToF cameras; 176 x
+144 pixels of about 0.5 degrees: a hand 3.5 m away covers about 3 x 6 pixels).
 
 chosen: with the overhead camera it leaves no floor spot where a crouching person is unseen
 within S_p of the arm's reach (``flexfence coverage``, docs/coverage.md): from the corner it
 sees along the right wall and across the front of the cell, which the overhead camera does
-not, and from beside and above the arm it sees a hand beneath it. Its top edge lies at
-least 15 degrees below the horizontal, so every pixel's ray ends on a wall or on the floor
-within 10 m: none looks over the walls or far out of the open front."""
+not, and from beside and above the arm it sees a hand beneath it. An 80 x 60 degree lens
+left hiding places within S_p in the front left or the back right corner, depending on the
+aim. Its top edge lies at least 9 degrees below the horizontal, so no pixel looks over the
+walls; out of the open front it sees the floor up to 16 m away, beyond the unambiguous
+range: those pixels come back too weak to use (about 7 % of the image, unusable in the
+background) or wrapped (thesis eq. 2), and the background holds them as they are."""
 
 
 class CellConfig(_Frozen):
