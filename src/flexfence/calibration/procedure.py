@@ -133,10 +133,10 @@ CANDIDATE_POSITIONS_M: tuple[tuple[float, float, float], ...] = tuple(
 azimuth -165..180 deg in steps of 15, 0.55-1.35 m out and 0.3-1.5 m high in steps of
 0.2 m (840 positions; most are out of a given camera's view or reach)."""
 
-REFINE_POSES = 20
-"""Poses of the automated calibration's second pass. chosen: 20, so that the predicted
-error of the default cell's wide-angle camera stays well within the 10 mm tolerance
-(12 poses gave it 7-12 mm over seeds, 20 give 6-8 mm; the true error is 1-5 mm)."""
+REFINE_POSES = 30
+"""Poses of the automated calibration's second pass. chosen: 30, so that the predicted
+error of the default cell's wide-angle camera stays within the 10 mm tolerance with room
+(seeds 0-3 and 7: 20 poses gave 7-11 mm, 30 give 6.2-7.5 mm; the true error is 3-5 mm)."""
 
 FIRST_PASS_MIN_POSES = 4
 """The first pass needs the marker at this many poses: enough for a rough transform."""
