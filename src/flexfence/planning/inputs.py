@@ -82,7 +82,8 @@ class PerceptionView(Protocol):
 
 @dataclass(frozen=True)
 class PerceptionSnapshot:
-    """Exactly the attributes of :class:`PerceptionView`, as plain fields.
+    """The attributes of :class:`PerceptionView` (and the model mismatch's size, which the
+    runtime reads), as plain fields.
 
     The defaults are an empty cell at t = 0 with the model method: no contact, no
     object (NaN distances, every link's separation inf), no points, no borderline.
@@ -108,6 +109,7 @@ class PerceptionSnapshot:
     )
     borderline: NDArray[np.int32] | None = None
     model_mismatch: bool = False
+    model_mismatch_px: int = 0
 
 
 def seen_contact(result: PerceptionView) -> bool:

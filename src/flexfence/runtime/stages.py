@@ -16,7 +16,8 @@ cycle also runs the frame watchdog, so a camera that stops sending still ends
 in a stop.
 
 Perception and planner are reached through the small protocols
-:class:`PerceptionLike` and :class:`PlannerLike` (HELPERS.md interfaces).
+:class:`PerceptionLike` (:class:`FusingPerception` for several cameras) and
+:class:`PlannerLike`; what the stages read of a result is :class:`ResultView`.
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any, Generic, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,6 +38,7 @@ from numpy.typing import NDArray
 from flexfence.clock import Clock
 from flexfence.frames import Frame
 from flexfence.planning.command import Command
+from flexfence.planning.inputs import PerceptionView
 from flexfence.robot.client import ControllerState
 from flexfence.robot.state import MoveMode, RobotState, state_at
 from flexfence.runtime.control_loop import CommandLike, ControlLoop, RobotLink
@@ -51,10 +53,28 @@ In = TypeVar("In")
 Out = TypeVar("Out")
 
 
+class ResultView(PerceptionView, Protocol):
+    """What the runtime's stages read of a perception result: the planner's view
+    (:class:`~flexfence.planning.inputs.PerceptionView`) and the model mismatch's size.
+    ``PerceptionResult`` and ``FusedResult`` satisfy it (mypy checks them)."""
+
+    @property
+    def model_mismatch_px(self) -> int: ...
+
+
 class PerceptionLike(Protocol):
     """What the runtime needs of perception (``PerceptionPipeline.process``)."""
 
-    def process(self, frame: Frame, robot_state: RobotState | None = None) -> Any: ...
+    def process(self, frame: Frame, robot_state: RobotState | None = None) -> ResultView: ...
+
+
+@runtime_checkable
+class FusingPerception(Protocol):
+    """Perception of several cameras' frames of one capture (``CameraFusion``)."""
+
+    def process_frames(
+        self, frames: Sequence[Frame], robot_state: RobotState | None
+    ) -> ResultView: ...
 
 
 class PlannerLike(Protocol):
@@ -271,24 +291,23 @@ class PerceptionStage(Stage[FramePacket, ResultPacket]):
             now,
         )
         state = self.state_for(frame.timestamp)
+        result: ResultView
         if frame.companions:
-            process_frames = getattr(self.perception, "process_frames", None)
-            if process_frames is None:
+            if not isinstance(self.perception, FusingPerception):
                 raise ValueError(
                     f"frames of {len(frames)} cameras, but perception fuses none: "
                     "build it with flexfence.runtime.components.build_cell_perception"
                 )
-            result = process_frames(frames, state)
+            result = self.perception.process_frames(frames, state)
         else:
             result = self.perception.process(frame, state)
         self.last_result = result
         now = ctx.clock.now()
-        mismatch = bool(getattr(result, "model_mismatch", False))
         sup.set(
             "robot-model",
-            f"robot model mismatch: {getattr(result, 'model_mismatch_px', '?')} pixels "
-            "disagree with the robot's model"
-            if mismatch
+            f"robot model mismatch: {result.model_mismatch_px} pixels disagree with the "
+            "robot's model"
+            if result.model_mismatch
             else None,
             now,
         )
