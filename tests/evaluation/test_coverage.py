@@ -40,9 +40,10 @@ def test_the_cell_volume_and_the_envelope_come_from_the_layout_and_the_arm() -> 
     volume = cell_volume(CellConfig())
     assert volume.x_m == (-1.5, 4.0) and volume.y_m == (-2.6, 1.8) and volume.z_m == (0.0, 2.7)
     assert abs(arm_reach_m(default_arm()) - 1.5715) < 1e-3  # 0.2 + 0.6 + hypot(0.12, 0.62) + 0.14
-    # ISO/TS 15066 at rest with the planner's terms: 1.6 m/s (0.333 + 0.3) s + C + Z_d + Z_r.
+    # ISO/TS 15066 at rest with the planner's terms: 1.6 m/s (T_r + T_s) + C + Z_d + Z_r, the
+    # cell's own T_r = 0.1 + 0.1 + 0.01 + 0.02 s.
     s_p = protective_separation_at_rest_m(CellConfig(), None)
-    assert abs(s_p - (1.6 * 0.633 + 0.048 + 0.01 * 4.12 + 0.001)) < 1e-9
+    assert abs(s_p - (1.6 * (0.23 + 0.3) + 0.048 + 0.01 * 4.12 + 0.001)) < 1e-9
 
 
 def test_the_overhead_camera_alone_fails_with_its_right_wall_strip_in_the_report() -> None:
@@ -50,7 +51,7 @@ def test_the_overhead_camera_alone_fails_with_its_right_wall_strip_in_the_report
     result = cell_coverage(overhead, Path("unused"), acquire=True, frames=20)
     report = result.report
     assert not report.passed and report.within_m3 > 0
-    assert report.protective_separation_m > 1.0
+    assert report.protective_separation_m > 0.9
     # The strip along the right wall (y about -2.2 m, x -0.8..0.6 m) is in every band.
     for band in report.bands:
         assert band.x_m is not None and band.y_m is not None
@@ -120,7 +121,7 @@ def test_the_command_loads_saved_data_files_writes_the_picture_and_exits_by_the_
     report = json.loads(done.stdout)
     assert report["passed"] is True and report["cameras"] == ["cam0", "cam1"]
     assert report["source"].startswith("data files in")
-    assert np.isclose(report["protective_separation_m"], 1.103, atol=1e-3)
+    assert np.isclose(report["protective_separation_m"], 0.938, atol=1e-3)
     png = (tmp_path / "cov.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     # The overhead camera alone leaves the right wall's strip: exit 1.
