@@ -305,14 +305,15 @@ class PerceptionConfig(_Frozen):
     contact_distance_m: float | None = Field(
         None,
         ge=0.0,
-        description="Model method: seen contact with the moving robot, latched until an "
-        "operator reset (Thesis 4.4.3). None (default): a visible object point is a contact "
-        "point when it lies within the measured tolerance of a moving link's capsule "
-        "surface: depth_noise_fraction x its distance + calibration_error_m + "
-        "pose_timing_error_s x TCP speed (the robot-pixel tolerance at that point; 3.5-4.5 cm "
-        "in the default cell), closer than which a point cannot be told from the robot's "
-        "surface. The fixed base does not count. A number: instead, every visible point "
-        "this near (m) a moving link's capsule. chosen: the tolerance; no thesis figure.",
+        description="Model method: seen contact (a contact with the moving robot latches "
+        "until an operator reset, Thesis 4.4.3; one with the stopped robot holds it). None "
+        "(default): a visible object point is a contact point when it agrees with a moving "
+        "link's capsule surface within the measured tolerances: within twice the robot-pixel "
+        "tolerance at that point (depth_noise_fraction x its distance + calibration_error_m "
+        "+ pose_timing_error_s x TCP speed; the point and the model each err by up to it), "
+        "7-9 cm in the default cell. The fixed base does not count. A number: instead, every "
+        "visible point this near (m) a moving link's capsule. chosen: twice the tolerance, "
+        "nothing added; no thesis figure.",
     )
     monitored_space: bool = Field(
         True,

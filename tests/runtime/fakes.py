@@ -63,12 +63,12 @@ class RoutinePlanner:
 
 
 class SlowingPlanner:
-    """A fake planner: the scenario's routine, slowed by perception's metric distance
-    (full speed beyond 1.0 m, stop under 0.5 m)."""
+    """A fake planner: the scenario's routine at full speed (the controller's cap), slowed by
+    perception's metric distance (full speed beyond 1.0 m, stop under 0.5 m)."""
 
     def __init__(self, scenario: Scenario, cell: CellConfig) -> None:
         waypoints = [np.radians(np.asarray(w, dtype=float)) for w in scenario.robot.waypoints_deg]
-        self.routine = RoutinePlanner(waypoints, scenario.robot.speed_fraction, 0.05)
+        self.routine = RoutinePlanner(waypoints, 1.0, 0.05)
         self.latched = False
         self.latch_reason = ""
         self.steps = 0

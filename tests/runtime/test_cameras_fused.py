@@ -11,6 +11,7 @@ from flexfence.clock import SimClock
 from flexfence.config import CellConfig
 from flexfence.frames import Frame
 from flexfence.perception.fusion import FusedResult
+from flexfence.planning.inputs import PerceptionSnapshot
 from flexfence.robot.state import RobotState
 from flexfence.runtime.exchange import Exchange
 from flexfence.runtime.lockstep import Lockstep
@@ -56,12 +57,12 @@ class _Fusing:
 
     def process_frames(self, frames: Any, robot_state: RobotState | None) -> Any:
         self.frames.append(tuple(frames))
-        return None
+        return PerceptionSnapshot(timestamp=frames[0].timestamp)
 
 
 class _Single:
     def process(self, frame: Frame, robot_state: RobotState | None = None) -> Any:
-        return None
+        return PerceptionSnapshot(timestamp=frame.timestamp)
 
 
 def _stage(perception: Any, clock: SimClock) -> tuple[PerceptionStage, Supervisor]:

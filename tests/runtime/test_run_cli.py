@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from flexfence.calibration import REFINE_POSES
 from flexfence.config import CellConfig
 from flexfence.geometry.calibration_file import save_calibration
 from flexfence.perception.background import Background, save_background
@@ -75,7 +76,7 @@ def test_missing_files_are_acquired_and_saved(tmp_path: Path) -> None:
     assert out.returncode == 0, out.stderr
     # Every camera of the default cell: cam0 above, cam1 in the back corner.
     assert "background of cam0: 5 frames acquired" in out.stderr
-    assert "automated calibration of cam0: 12 poses" in out.stderr
+    assert f"automated calibration of cam0: {REFINE_POSES} poses" in out.stderr
     assert "automated calibration of cam1:" in out.stderr
     for cid in ("cam0", "cam1"):
         assert (data / f"background-{cid}.npz").exists()

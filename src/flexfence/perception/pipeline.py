@@ -567,15 +567,16 @@ class PerceptionPipeline:
         self, tolerance: rm.Tolerance, d_m: NDArray[np.float64]
     ) -> NDArray[np.floating]:
         """(N,) metres: how near a moving link a visible point at radial distance ``d_m`` is a
-        contact point (``contact_distance_m``, or the tolerance there).
+        contact point (``contact_distance_m``, or twice the tolerance there).
 
-        A point measured within the tolerance of the modelled surface cannot be told
-        from it: depth noise, calibration and pose timing move point and capsule by up
-        to that much (sideways too: a pixel's return comes from its whole footprint, not
-        from its centre ray alone).
+        The measured point and the modelled surface each err by up to the tolerance
+        (the point by the depth noise, the capsule by the calibration and the pose's
+        timing; sideways too: a pixel's return comes from its whole footprint, not from
+        its centre ray alone), so a point within twice the tolerance of the surface
+        agrees with touching it; nothing is added beyond the measured tolerances.
         """
         if self.config.contact_distance_m is None:
-            return tolerance.at(d_m)
+            return 2.0 * tolerance.at(d_m)
         return np.full(d_m.shape, self.config.contact_distance_m, np.float32)
 
     def _object_points(
