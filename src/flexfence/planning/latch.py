@@ -11,9 +11,10 @@ separation has held for the planner's hysteresis (ISO 10218-2: automatic restart
 after a protective stop in collaborative operation, when the cause has gone).
 
 The thesis latched on any contact; ``planning.contact_latch = "any"`` keeps that
-behaviour. Which of the two applies is one setting, and :func:`seen_contact`
-(:mod:`flexfence.planning.inputs`) is the one predicate of "a contact is seen",
-used by the latch and by the operator reset alike.
+behaviour, and the thesis's robot method always does (a person merged with the
+robot's region leaves no separation that could end a hold). Which applies is one
+setting, and :func:`seen_contact` (:mod:`flexfence.planning.inputs`) is the one
+predicate of "a contact is seen", used by the latch and by the operator reset alike.
 
 >>> from flexfence.planning.inputs import PerceptionSnapshot
 >>> from flexfence.robot.state import RobotState
@@ -91,10 +92,17 @@ class ContactLatch:
             return self.reason
         if contact:
             assert result is not None
-            if self.policy == "any" or robot_moving(state):
+            # The thesis's method cannot tell a person who merged with the robot's region
+            # from the robot (Thesis 5.2.4.3), so no separation can end a hold: it latches.
+            thesis = result.robot_method == "thesis"
+            if self.policy == "any" or thesis or robot_moving(state):
                 self.latched = True
                 self.holding = False
-                what = "contact" if self.policy == "any" else "contact with the moving robot"
+                what = (
+                    "contact with the moving robot"
+                    if self.policy == "moving" and not thesis
+                    else "contact"
+                )
                 self.reason = (
                     f"{what} at t={result.timestamp:.3f} s: stopped until an operator reset"
                 )
