@@ -64,9 +64,10 @@ MOVES = [
     ),
     (
         np.radians([-40.0, -50.0, -40.0, 0.0, 80.0, 0.0]),
-        np.radians([50.0, -10.0, -90.0, 0.0, 10.0, 90.0]),
+        np.radians([-10.0, -40.0, -50.0, 0.0, 75.0, 20.0]),
     ),
 ]
+"""Joint moves that both modes can run (the straight line keeps the arm's configuration)."""
 
 
 @pytest.mark.parametrize("move", range(len(MOVES)))
@@ -86,10 +87,7 @@ def test_the_controller_holds_every_axis_point_within_the_speed_limit(
         clock=SimClock(),
         q0_rad=q0,
     )
-    try:
-        core.start(core.prepare_joints(q1, speed_fraction=fraction, mode=mode))  # type: ignore[arg-type]
-    except Exception:
-        pytest.skip("no straight line between these joints")
+    core.start(core.prepare_joints(q1, speed_fraction=fraction, mode=mode))  # type: ignore[arg-type]
     limit = model.speed_limit_m_s(fraction)
     fastest = 0.0
     for _ in range(500):
