@@ -1,4 +1,4 @@
-"""Print each perception stage's median and the total per frame (issue 3, speed figures).
+"""Print each perception stage's median and the total per frame (README, Speed).
 
 Run: ``PYTHONPATH=src python benchmarks/bench_perception.py``. One core
 (``cv2.setNumThreads(1)``); numpy's own threads are not used by these stages.

@@ -1,4 +1,4 @@
-"""Round trip of a pose read and a goal write on loopback; prints median and p99 (issue 4)."""
+"""Round trip of a pose read and a goal write on loopback; prints median and p99."""
 
 import numpy as np
 

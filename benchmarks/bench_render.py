@@ -1,4 +1,4 @@
-"""Render speed of the simulated cell; prints the medians (issue 2, item 9)."""
+"""Render speed of the simulated cell; prints the medians (docs/simulation.md)."""
 
 from flexfence.benchmarking.render import run
 

@@ -1,4 +1,4 @@
-"""Issue 10 quality figures of both robot methods on the simulated cell.
+"""Quality figures of both robot methods on the simulated cell.
 
 Runs the five person cases of tests/perception/scenarios (next to the base,
 under the arm, touching the moving arm, entering from the side, reaching fast)

@@ -1,4 +1,4 @@
-"""Issue 3 quality figures on the simulated cell (offset 120 mm, plausibility filter on)."""
+"""Perception quality figures on the simulated cell (offset 120 mm, plausibility filter on)."""
 
 import json
 

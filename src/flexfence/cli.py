@@ -245,11 +245,11 @@ def perceive(
     ] = None,
     calibration: Annotated[
         Path | None,
-        typer.Option(help="Calibration (JSON): the robot's model finds the robot (issue 10)."),
+        typer.Option(help="Calibration (JSON): the robot's model finds the robot."),
     ] = None,
     config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
 ) -> None:
-    """Run the perception pipeline over a recording (thesis 4.3, 5.1-5.5.3; issue 10)."""
+    """Run the perception pipeline over a recording (thesis 4.3, 5.1-5.5.3, 7.2)."""
     from flexfence.geometry.calibration_file import load_calibration
     from flexfence.perception.background import load_background
     from flexfence.perception.background import save_background as write_background

@@ -272,7 +272,7 @@ class PerceptionConfig(_Frozen):
         description=(
             "How the robot is found: 'thesis' = the region holding the base circle (Thesis "
             "5.2.4.3) and region-overlap collision (5.3); 'model' = the robot's expected image "
-            "from joints, capsules and the calibration (issue 10; the other approach of Thesis "
+            "from joints, capsules and the calibration (the other approach of Thesis "
             "5.4). None: 'model' whenever a calibration is present, else 'thesis'."
         ),
     )
@@ -532,7 +532,7 @@ class PlanningConfig(_Frozen):
     clear_time_s: float = Field(
         0.5,
         ge=0.0,
-        description="Speeding up waits until the cause has been clear this long (issue 11 item 7; "
+        description="Speeding up waits until the cause has been clear this long ("
         "chosen: 5 frames at the thesis's 10 fps, 6.3).",
     )
     max_state_skew_ms: float = Field(

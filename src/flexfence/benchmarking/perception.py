@@ -1,4 +1,4 @@
-"""Speed of the perception pipeline (issue 3, Quality and speed; issue 10).
+"""Speed of the perception pipeline (docs/perception.md, speed).
 
 Thesis method (``perception_WxH_ms``): a floor at about 4 m with 1 % distance
 noise, a background fused from noisy frames, a robot blob on the virtual base,

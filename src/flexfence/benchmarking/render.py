@@ -1,4 +1,4 @@
-"""Render speed of the simulated cell (issue 2, item 9; issue 8, item 5): one frame at
+"""Render speed of the simulated cell (docs/simulation.md): one frame at
 176x144 and 640x480, and one step of two 176x144 cameras.
 
 Measured on the ``two-people`` scenario (robot, two people in view), on one

@@ -1,4 +1,4 @@
-"""Scenario evaluation and campaigns on the lock-step runner (issue 13, items 1-3).
+"""Scenario evaluation and campaigns on the lock-step runner (docs/evaluation.md).
 
 :func:`evaluate_scenario` runs one scenario under one planner mode and robot
 method through the runtime's lock-step runner
@@ -45,7 +45,7 @@ from flexfence.sim.scenario import Scenario
 log = logging.getLogger(__name__)
 
 MODES = ("off", "static-zones", "speed", "ssm", "evasion", "combined")
-"""The planner modes (issue 11), in the order tables list them."""
+"""The planner modes (docs/planning.md), in the order tables list them."""
 ROBOT_METHODS = ("thesis", "model")
 """How perception finds the robot: the thesis's region (5.2.4.3) or the robot model."""
 BASELINE_MODE = "off"
@@ -53,7 +53,7 @@ EMPTY = "empty"
 
 
 class Runner(Protocol):
-    """The lock-step runner's signature (HELPERS.md: ``run_lockstep``)."""
+    """The lock-step runner's signature (``run_lockstep``)."""
 
     def __call__(
         self,

@@ -1,4 +1,4 @@
-"""A campaign's table, JSON, scenario files and PNG plots (issue 13, item 3).
+"""A campaign's table, JSON, scenario files and PNG plots (docs/evaluation.md).
 
 The plots use matplotlib's object-oriented API on the Agg canvas (no display,
 no global backend state): ``worst_runs.png`` shows, for the worst incursion

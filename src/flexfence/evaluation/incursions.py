@@ -1,4 +1,4 @@
-"""Random incursions into the cell, drawn as ordinary :class:`Scenario` models (issue 13).
+"""Random incursions into the cell, drawn as ordinary :class:`Scenario` models (docs/evaluation.md).
 
 :func:`draw_incursions` draws N short scenarios in which people enter the
 working cell while the robot runs its routine: they cross it, walk up and

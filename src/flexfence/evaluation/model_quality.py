@@ -1,8 +1,8 @@
-"""Quality figures of the two robot methods on the simulated cell (issue 10, Done when).
+"""Quality figures of the two robot methods on the simulated cell (docs/perception.md).
 
 For one scenario, both methods see the same rendered frames:
 
-- ``model`` (issue 10): background learned while the robot works (its model's
+- ``model`` (Thesis 7.2): background learned while the robot works (its model's
   pixels excluded), the calibration from the simulated camera's true pose; every
   camera of the cell, fused (:mod:`flexfence.perception.fusion`);
 - ``thesis`` (Thesis 5.2.4.3, 5.3): background learned with the robot standing

@@ -1,4 +1,4 @@
-"""The perception quality figures of issue 3, measured on the simulated cell.
+"""The perception quality figures (docs/perception.md), measured on the simulated cell.
 
 With the default noise (tuned to the thesis's cell, docs/simulation.md), the
 120 mm offset and the plausibility filter on:

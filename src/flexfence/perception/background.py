@@ -162,7 +162,7 @@ class Background:
         Creation time (Unix seconds).
     never_seen:
         bool (H, W): pixels covered by the robot model (or otherwise excluded) in
-        every frame, so never seen free (issue 10). Their background is filled in
+        every frame, so never seen free. Their background is filled in
         from the seen pixels around them (OpenCV inpainting); they stay monitored.
     """
 
@@ -303,7 +303,7 @@ class BackgroundBuilder:
         """Fuse one distance image (float32 (H, W) metres, NaN invalid) and its amplitude.
 
         ``exclude`` (bool (H, W)): pixels that do not update the background in this
-        frame, e.g. where the robot model covers the image (issue 10), so the robot
+        frame, e.g. where the robot model covers the image, so the robot
         may work while the background is learned and never becomes part of it.
         """
         if self.done:

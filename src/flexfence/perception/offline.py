@@ -1,11 +1,11 @@
-"""Perception over a whole recording, for ``flexfence perceive`` (issue 3, Offline use).
+"""Perception over a whole recording, for ``flexfence perceive`` (docs/perception.md).
 
 Without a background the first ``background_frames`` frames build it (Thesis
 4.3.2) and the remaining frames are perceived; with one, every frame is. The
 returned arrays have one entry per perceived frame; ``frame_index`` says which
 frame of the recording it was.
 
-With a calibration the robot's model is used (issue 10, ``robot_method`` "model"
+With a calibration the robot's model is used (``robot_method`` "model"
 unless the config says "thesis"): it needs the robot's joints per frame
 (``robot_joints_rad`` of the recording), and while the background is built the
 pixels the model covers do not update it, so the robot may work meanwhile.
@@ -221,7 +221,7 @@ def learn_background(
     """Fuse frames (N, H, W) into a background (Thesis 5.2.1).
 
     With a calibration and the joints (N, 6) rad, each frame's robot-model pixels
-    (grown by ``config.robot_margin_px``) do not update it (issue 10).
+    (grown by ``config.robot_margin_px``) do not update it.
     """
     if (calibration is None) != (robot_joints_rad is None):
         raise ValueError("excluding the robot needs both the calibration and the joints")

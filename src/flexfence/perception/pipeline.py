@@ -2,7 +2,7 @@
 
 Two ways to find the robot (``PerceptionConfig.robot_method``): the thesis's
 region holding the base circle with region-overlap collision (Thesis 5.2.4.3,
-5.3), or the robot's model (issue 10, :mod:`flexfence.perception.robot_model`):
+5.3), or the robot's model (Thesis 7.2, :mod:`flexfence.perception.robot_model`):
 its expected image from the joints at capture time, its capsules and the
 calibration, with objects = intrusions the model does not explain, a
 conservative 3-D separation and seen contact. ``model`` is the default when a
@@ -551,7 +551,7 @@ class PerceptionPipeline:
             **by_method,
         )
 
-    # --- the model method (issue 10) ------------------------------------------------------
+    # --- the model method (Thesis 7.2) ----------------------------------------------------
 
     def tolerance(self, robot_speed_m_s: float = 0.0) -> rm.Tolerance:
         """The robot-pixel tolerance from the config (noise, calibration, pose timing)."""
@@ -836,8 +836,8 @@ def background_exclusion(
 ) -> NDArray[np.bool_]:
     """bool (H, W): pixels the robot model covers at ``q_rad`` (6,) rad, grown by ``margin_px``.
 
-    While the background is learned these pixels do not update it (issue 10,
-    item 3: :meth:`BackgroundBuilder.add`'s ``exclude``), so the robot may work
+    While the background is learned these pixels do not update it
+    (:meth:`BackgroundBuilder.add`'s ``exclude``), so the robot may work
     during acquisition and never becomes part of the background; the ring
     keeps its mixed (flying) edge pixels out too.
     """
@@ -848,7 +848,7 @@ def background_exclusion(
 
 
 def robot_exclusion(image: rm.ModelImage, margin_px: int) -> NDArray[np.bool_]:
-    """bool (H, W): the model's pixels grown by ``margin_px`` (background learning, issue 10)."""
+    """bool (H, W): the model's pixels grown by ``margin_px`` (background learning)."""
     mask = image.mask
     if margin_px <= 0:
         return mask

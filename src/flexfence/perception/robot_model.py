@@ -1,4 +1,4 @@
-"""The robot from its model: expected depth image, robot pixels, separation, contact (issue 10).
+"""The robot from its model: expected depth image, robot pixels, separation, contact (Thesis 7.2).
 
 The thesis finds the robot as "the region that holds the base circle" (Thesis
 5.2.4.3) and a collision as region overlap (Thesis 5.3); thesis 7.2 asks for real
@@ -503,7 +503,7 @@ def explain_robot(
     background_m: F32 | None = None,
     margin_px: int = 1,
 ) -> RobotExplanation:
-    """Robot pixels and model mismatch of one frame (issue 10, items 1 and 6).
+    """Robot pixels and model mismatch of one frame.
 
     A valid pixel within ``margin_px`` of the model is the robot when its distance
     lies between the nearest and the farthest surface the scene is expected to
@@ -721,7 +721,7 @@ def segment_segment_closest(p0: F64, p1: F64, q0: F64, q1: F64) -> tuple[F64, F6
 
 @dataclass(frozen=True, eq=False)
 class Separation:
-    """Conservative separation robot-to-objects, per capsule and overall (issue 10, item 4).
+    """Conservative separation robot-to-objects, per capsule and overall.
 
     Attributes
     ----------

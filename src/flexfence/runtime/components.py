@@ -56,7 +56,7 @@ PARK_Q_RAD = (0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0)
 """Robot pose while the background is taken: the arm upright over its base."""
 
 PLANNER_MODES = ("off", "static-zones", "speed", "ssm", "evasion", "combined")
-"""Every planner mode (HELPERS.md, issue 11)."""
+"""Every planner mode (docs/planning.md)."""
 
 ROBOT_METHODS = ("thesis", "model")
 
@@ -266,7 +266,7 @@ def acquire_background_sim(
 
     With a ``calibration`` the robot works its routine while the frames are taken and
     the robot model's pixels are left out of each frame (:func:`robot_exclusion_mask`,
-    issue 10): the robot never becomes background. Without one the robot is parked
+    docs/perception.md): the robot never becomes background. Without one the robot is parked
     upright over its base (:data:`PARK_Q_RAD`). ``n_frames`` (default
     ``config.perception.background_frames``, thesis 500) are taken one camera period
     apart.

@@ -3,7 +3,7 @@
 The static part of the scene is cast once, when the camera is made, with its
 noise-free amplitude, flying pixels and noise level; per frame only the
 moving geoms are cast, and only inside the image window they can cover, so
-rendering stays far below the camera's frame period (issue 2, item 9).
+rendering stays far below the camera's frame period (docs/simulation.md).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Articulated people that walk, run, stand, crouch, reach, pick up, set down,
-wander and leave (issue 2, item 5; issue 8, item 2; docs/scenarios.md).
+wander and leave (docs/scenarios.md).
 
 A person is ten capsules (torso, head, two-part arms and legs) posed from a
 timeline of actions. Everything is a pure function of time (and, for a reach
