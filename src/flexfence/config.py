@@ -16,13 +16,23 @@ offset filter and goal tolerances, as the field name says); everything else SI.
 
 from __future__ import annotations
 
+import ipaddress
+import math
 import re
 import textwrap
 import tomllib
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from flexfence.errors import ConfigError
 
@@ -30,8 +40,15 @@ Vec3 = tuple[float, float, float]
 ModelT = TypeVar("ModelT", bound=BaseModel)
 
 
+MAX_IMAGE_SIDE_PX = 2048
+"""Largest image width or height (px) a camera may have. chosen: twice the largest ToF
+sensors made (1024 x 1024), so every real camera fits while a mistyped size (100000 px)
+is refused before the run allocates its images."""
+
+
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # NaN and infinity are no setting: a pose, a length or a time must be a finite number.
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class ToFNoiseConfig(_Frozen):
@@ -156,8 +173,18 @@ class CameraConfig(_Frozen):
         description="Source type (registry key in flexfence.sensors). chosen: the simulated "
         "cell by default.",
     )
-    width_px: int = Field(176, gt=0, description="Pixel columns (Thesis fig. 12: 176 x 144).")
-    height_px: int = Field(144, gt=0, description="Pixel rows (Thesis fig. 12: 176 x 144).")
+    width_px: int = Field(
+        176,
+        gt=0,
+        le=MAX_IMAGE_SIDE_PX,
+        description="Pixel columns (Thesis fig. 12: 176 x 144); at most MAX_IMAGE_SIDE_PX, 2048.",
+    )
+    height_px: int = Field(
+        144,
+        gt=0,
+        le=MAX_IMAGE_SIDE_PX,
+        description="Pixel rows (Thesis fig. 12: 176 x 144); at most MAX_IMAGE_SIDE_PX, 2048.",
+    )
     fov_deg: tuple[float, float] = Field(
         (47.5, 39.6), description="Horizontal, vertical field of view, degrees (Thesis fig. 12)."
     )
@@ -204,6 +231,29 @@ class CameraConfig(_Frozen):
         h, v = self.fov_deg
         if not (0.0 < h < 180.0 and 0.0 < v < 180.0):
             raise ValueError(f"fov_deg must be two angles in (0, 180), got {self.fov_deg}")
+        return self
+
+    @model_validator(mode="after")
+    def _check_pose(self) -> CameraConfig:
+        # The camera's rotation is built from these three (sim.camera): they must give one.
+        axis = [b - a for a, b in zip(self.position_m, self.look_at_m, strict=True)]
+        length = math.sqrt(sum(c * c for c in axis))
+        if length < 1e-6:
+            raise ValueError(
+                f"look_at_m {self.look_at_m} is the camera's position_m: no viewing direction"
+            )
+        up = self.image_up_m
+        cross = (
+            axis[1] * up[2] - axis[2] * up[1],
+            axis[2] * up[0] - axis[0] * up[2],
+            axis[0] * up[1] - axis[1] * up[0],
+        )
+        up_length = math.sqrt(sum(c * c for c in up))
+        if up_length < 1e-9 or math.sqrt(sum(c * c for c in cross)) < 1e-6 * length * up_length:
+            raise ValueError(
+                f"image_up_m {up} must not be zero nor along the viewing direction "
+                f"(look_at_m - position_m = {tuple(round(c, 6) for c in axis)})"
+            )
         return self
 
 
@@ -542,13 +592,26 @@ class PlanningConfig(_Frozen):
         "two controller polls of 20 ms, thesis 4.5, plus margin).",
     )
 
-    @model_validator(mode="after")
-    def _check_speed_ramp(self) -> PlanningConfig:
-        if self.speed_zero_at_px >= self.speed_full_at_px:
-            raise ValueError("speed_zero_at_px must be below speed_full_at_px")
-        if self.warning_field_mm < self.protective_field_mm:
-            raise ValueError("warning_field_mm must be at least protective_field_mm")
-        return self
+    @field_validator("speed_zero_at_px")
+    @classmethod
+    def _check_speed_ramp(cls, zero_px: float, info: ValidationInfo) -> float:
+        full_px = info.data.get("speed_full_at_px")
+        if full_px is not None and zero_px >= full_px:
+            raise ValueError(
+                f"speed 0 at {zero_px:g} px must be below speed_full_at_px ({full_px:g} px)"
+            )
+        return zero_px
+
+    @field_validator("warning_field_mm")
+    @classmethod
+    def _check_fields(cls, warning_mm: float, info: ValidationInfo) -> float:
+        protective_mm = info.data.get("protective_field_mm")
+        if protective_mm is not None and warning_mm < protective_mm:
+            raise ValueError(
+                f"the warning field ({warning_mm:g} mm) lies inside the protective field "
+                f"(protective_field_mm = {protective_mm:g} mm): it must reach at least as far"
+            )
+        return warning_mm
 
 
 class RobotConfig(_Frozen):
@@ -662,6 +725,19 @@ class RobotConfig(_Frozen):
     max_connections: int = Field(
         8, ge=1, description="chosen: connections the controller serves at the same time."
     )
+
+    @field_validator("allowed_clients", "monitor_clients")
+    @classmethod
+    def _addresses(cls, entries: tuple[str, ...]) -> tuple[str, ...]:
+        for entry in entries:
+            try:
+                ipaddress.ip_network(entry, strict=False)
+            except ValueError:
+                raise ValueError(
+                    f"{entry!r} is not an IP address or CIDR network (e.g. 127.0.0.1, "
+                    "192.168.0.0/24)"
+                ) from None
+        return entries
 
 
 class SimConfig(_Frozen):
@@ -881,10 +957,16 @@ def format_validation_error(error: ValidationError, text: str, source: str) -> s
 
 def read_toml(path: Path) -> tuple[dict[str, Any], str]:
     """Parse a TOML file, raising :class:`ConfigError` with file and line on a syntax error."""
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a directory, not a TOML file")
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read file: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not a TOML text file: byte {exc.start} is not UTF-8 text"
+        ) from exc
     try:
         return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as exc:

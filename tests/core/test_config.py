@@ -109,7 +109,9 @@ def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
 def test_speed_ramp_must_rise(tmp_path: Path) -> None:
     path = tmp_path / "ramp.toml"
     path.write_text("[planning]\nspeed_full_at_px = 5\nspeed_zero_at_px = 15\n")
-    with pytest.raises(ConfigError, match="speed_zero_at_px must be below"):
+    with pytest.raises(
+        ConfigError, match=r"planning.speed_zero_at_px: .*must be below speed_full_at_px"
+    ):
         load_config(path)
 
 

@@ -18,7 +18,6 @@ import hashlib
 import json
 import logging
 import time
-import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,7 @@ from numpy.typing import NDArray
 
 from flexfence.errors import DataFileError
 from flexfence.frames import CameraModel, Frame
-from flexfence.persistence import atomic_open
+from flexfence.persistence import atomic_open, load_npz
 
 logger = logging.getLogger(__name__)
 
@@ -505,12 +504,9 @@ def load_background(path: str | Path, camera: CameraModel | None = None) -> Back
     """
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            contents = {name: data[name] for name in data.files}
+        contents = load_npz(path, "background file (.npz)")
     except FileNotFoundError as exc:
         raise DataFileError(f"{path}: background file not found; record one first") from exc
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise DataFileError(f"{path}: not a readable background file (.npz): {exc}") from exc
     missing = [k for k in ("metadata", "checksum", *_ARRAYS, "unusable") if k not in contents]
     if missing:
         raise DataFileError(f"{path}: not a flexfence background file, missing {missing}")
@@ -520,6 +516,8 @@ def load_background(path: str | Path, camera: CameraModel | None = None) -> Back
         metadata = json.loads(metadata_json)
     except json.JSONDecodeError as exc:
         raise DataFileError(f"{path}: metadata is not valid JSON: {exc}") from exc
+    if not isinstance(metadata, dict):
+        raise DataFileError(f"{path}: metadata is not a JSON object")
     version = metadata.get("format_version")
     if version != FORMAT_VERSION:
         raise DataFileError(
@@ -546,7 +544,7 @@ def load_background(path: str | Path, camera: CameraModel | None = None) -> Back
                 else None
             ),
         )
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, TypeError) as exc:
         raise DataFileError(f"{path}: inconsistent background file: {exc}") from exc
     if camera is not None:
         background.check_camera(camera, str(path))

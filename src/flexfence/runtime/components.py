@@ -343,15 +343,53 @@ def _calibration_of(
 def config_problems(config: CellConfig) -> list[str]:
     """What makes a valid config unworkable, each as ``key: why`` (``flexfence config check``).
 
-    The planner of every mode that plans an evasion path is built on the configured camera
-    mount: a routine goal beyond the safety borderline of the empty view (the fast-robot
-    margin, Thesis 5.5.5) would stop the robot in an empty cell.
+    Each value is valid by itself; these are the settings that contradict the cell:
+
+    - a routine goal (``planning.goals_mm``) the arm cannot reach within its joint
+      limits (Thesis 3.1);
+    - a routine goal beyond the safety borderline of the empty view (the fast-robot
+      margin, Thesis 5.5.5): the planner of every mode that plans an evasion path is
+      built on the configured camera mount and would stop the robot in an empty cell;
+    - a configured reaction time (``planning.reaction_time_ms``) below the least this
+      cell can react in: the first camera's delivery latency (capture to delivery,
+      Thesis 6.3) plus the controller's ``robot.stop_reaction_ms``, even for a person
+      who appears at a capture and with no processing time at all;
+    - a frame-age limit (``perception.max_frame_age_s``) at or below a camera's delivery
+      latency: every frame would arrive stale and the robot would never move.
     """
     problems: list[str] = []
     mode = config.planning.mode if config.planning.mode in ("evasion", "combined") else "combined"
     planner = make_planner(config, configured_calibration(config), mode)
-    if planner.routine_problem is not None:
+    unreachable = planner.routine.unreachable(planner.arm)
+    for index in unreachable:
+        x, y, z = config.planning.goals_mm[index]
+        problems.append(
+            f"planning.goals_mm: goal {index} at ({x:.0f}, {y:.0f}, {z:.0f}) mm, "
+            f"{math.hypot(x, y, z) / 1000:.2f} m from the base frame's origin, is out of the "
+            "robot's reach: no joint solution within the joint limits with the tool pointing "
+            "down (Thesis 3.1; the arm reaches about 1.57 m from axis 1, docs/robot.md, Workspace)"
+        )
+    if planner.routine_problem is not None and not unreachable:
         problems.append(f"planning.goals_mm: {planner.routine_problem}")
+    reaction_ms = config.planning.reaction_time_ms
+    if reaction_ms is not None:
+        camera = config.cameras[0]
+        least_ms = (camera.latency_s * 1e3) + config.robot.stop_reaction_ms
+        if reaction_ms < least_ms:
+            problems.append(
+                f"planning.reaction_time_ms: {reaction_ms:g} ms is below what this cell can "
+                f"react in: at least {least_ms:g} ms, the delivery latency of camera "
+                f"{camera.id!r} ({camera.latency_s * 1e3:g} ms) plus robot.stop_reaction_ms "
+                f"({config.robot.stop_reaction_ms:g} ms); give the measured system reaction "
+                "time (flexfence run prints it) or leave it unset for the cell's own figure"
+            )
+    for index, camera in enumerate(config.cameras):
+        if config.perception.max_frame_age_s <= camera.latency_s:
+            problems.append(
+                f"perception.max_frame_age_s: {config.perception.max_frame_age_s:g} s is not "
+                f"above the delivery latency of cameras.{index} ({camera.id!r}, "
+                f"{camera.latency_s:g} s): every frame would arrive stale and stop the robot"
+            )
     return problems
 
 

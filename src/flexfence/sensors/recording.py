@@ -19,17 +19,17 @@ Readers accept files from other sources: no labels, no ground truth, only ``fov_
 from __future__ import annotations
 
 import json
-import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from flexfence.errors import DataFileError
 from flexfence.frames import CameraModel, Frame
-from flexfence.persistence import atomic_open
+from flexfence.persistence import atomic_open, load_npz
 
 FORMAT = "flexfence-recording/1"
 
@@ -141,95 +141,101 @@ def write_npz_atomic(path: str | Path, arrays: dict[str, NDArray[np.generic]]) -
     return Path(path)
 
 
-def _require(data: np.lib.npyio.NpzFile, key: str, path: Path) -> NDArray[np.generic]:
-    if key not in data.files:
-        raise DataFileError(f"{path}: missing array {key!r} (has {sorted(data.files)})")
+def _require(data: dict[str, Any], key: str, path: Path) -> Any:
+    if key not in data:
+        raise DataFileError(f"{path}: missing array {key!r} (has {sorted(data)})")
     return data[key]
 
 
 def read_recording(path: str | Path) -> Recording:
-    """Read a recording; any malformed content raises :class:`DataFileError` naming the key."""
+    """Read a recording; any malformed content raises :class:`DataFileError` naming the key.
+
+    The file is read with :func:`flexfence.persistence.load_npz`: no pickled data,
+    at most :data:`~flexfence.persistence.MAX_NPZ_BYTES` decompressed.
+    """
     path = Path(path)
     try:
-        data = np.load(path, allow_pickle=False)
+        data = load_npz(path, ".npz recording")
     except FileNotFoundError as exc:
         raise DataFileError(f"{path}: no such file") from exc
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise DataFileError(f"{path}: not a readable .npz recording: {exc}") from exc
-    with data:
-        distance = _require(data, "distance", path)
-        if distance.ndim != 3 or not np.issubdtype(distance.dtype, np.floating):
+    try:
+        return _recording_from(data, path)
+    except (ValueError, TypeError, OverflowError) as exc:
+        # what the checks below do not name: a value numpy or the camera model refuses
+        raise DataFileError(f"{path}: inconsistent recording: {exc}") from exc
+
+
+def _recording_from(data: dict[str, Any], path: Path) -> Recording:
+    """The recording in the arrays of ``path``; every named problem a DataFileError."""
+    distance = _require(data, "distance", path)
+    if distance.ndim != 3 or not np.issubdtype(distance.dtype, np.floating):
+        raise DataFileError(
+            f"{path}: 'distance' must be float [N, H, W], got {distance.dtype} {distance.shape}"
+        )
+    amplitude = _require(data, "amplitude", path)
+    if amplitude.shape != distance.shape or not np.issubdtype(amplitude.dtype, np.integer):
+        raise DataFileError(
+            f"{path}: 'amplitude' must be integer {distance.shape}, "
+            f"got {amplitude.dtype} {amplitude.shape}"
+        )
+    if amplitude.size and (amplitude.min() < 0 or amplitude.max() > 65535):
+        raise DataFileError(f"{path}: 'amplitude' values must fit uint16")
+    timestamp = _require(data, "timestamp", path).astype(np.float64)
+    if timestamp.shape != (distance.shape[0],):
+        raise DataFileError(
+            f"{path}: 'timestamp' must have shape ({distance.shape[0]},), got {timestamp.shape}"
+        )
+    if timestamp.size > 1 and np.any(np.diff(timestamp) < 0):
+        raise DataFileError(f"{path}: 'timestamp' must not go backwards")
+    camera_id = str(data["camera_id"]) if "camera_id" in data else "cam0"
+    height, width = int(distance.shape[1]), int(distance.shape[2])
+    try:
+        if "intrinsics" in data:
+            fx, fy, cx, cy = (float(v) for v in data["intrinsics"].reshape(-1))
+            camera = CameraModel(width, height, fx, fy, cx, cy, camera_id)
+        elif "fov_deg" in data:
+            hfov, vfov = (float(v) for v in data["fov_deg"].reshape(-1))
+            camera = CameraModel.from_fov(width, height, hfov, vfov, camera_id)
+        else:
+            raise DataFileError(f"{path}: needs 'fov_deg' (2 values) or 'intrinsics' (4 values)")
+    except ValueError as exc:
+        raise DataFileError(f"{path}: bad camera model: {exc}") from exc
+    labels = None
+    if "labels" in data:
+        labels = data["labels"]
+        if labels.shape != distance.shape or not np.issubdtype(labels.dtype, np.integer):
             raise DataFileError(
-                f"{path}: 'distance' must be float [N, H, W], got {distance.dtype} {distance.shape}"
+                f"{path}: 'labels' must be integer {distance.shape}, "
+                f"got {labels.dtype} {labels.shape}"
             )
-        amplitude = _require(data, "amplitude", path)
-        if amplitude.shape != distance.shape or not np.issubdtype(amplitude.dtype, np.integer):
-            raise DataFileError(
-                f"{path}: 'amplitude' must be integer {distance.shape}, "
-                f"got {amplitude.dtype} {amplitude.shape}"
-            )
-        if amplitude.size and (amplitude.min() < 0 or amplitude.max() > 65535):
-            raise DataFileError(f"{path}: 'amplitude' values must fit uint16")
-        timestamp = _require(data, "timestamp", path).astype(np.float64)
-        if timestamp.shape != (distance.shape[0],):
-            raise DataFileError(
-                f"{path}: 'timestamp' must have shape ({distance.shape[0]},), got {timestamp.shape}"
-            )
-        if timestamp.size > 1 and np.any(np.diff(timestamp) < 0):
-            raise DataFileError(f"{path}: 'timestamp' must not go backwards")
-        camera_id = str(data["camera_id"]) if "camera_id" in data.files else "cam0"
-        height, width = int(distance.shape[1]), int(distance.shape[2])
+    label_names = None
+    if "label_names" in data:
         try:
-            if "intrinsics" in data.files:
-                fx, fy, cx, cy = (float(v) for v in data["intrinsics"].reshape(-1))
-                camera = CameraModel(width, height, fx, fy, cx, cy, camera_id)
-            elif "fov_deg" in data.files:
-                hfov, vfov = (float(v) for v in data["fov_deg"].reshape(-1))
-                camera = CameraModel.from_fov(width, height, hfov, vfov, camera_id)
-            else:
-                raise DataFileError(
-                    f"{path}: needs 'fov_deg' (2 values) or 'intrinsics' (4 values)"
-                )
-        except ValueError as exc:
-            raise DataFileError(f"{path}: bad camera model: {exc}") from exc
-        labels = None
-        if "labels" in data.files:
-            labels = data["labels"]
-            if labels.shape != distance.shape or not np.issubdtype(labels.dtype, np.integer):
-                raise DataFileError(
-                    f"{path}: 'labels' must be integer {distance.shape}, "
-                    f"got {labels.dtype} {labels.shape}"
-                )
-        label_names = None
-        if "label_names" in data.files:
-            try:
-                label_names = {
-                    int(k): str(v) for k, v in json.loads(str(data["label_names"])).items()
-                }
-            except (ValueError, AttributeError) as exc:
-                raise DataFileError(f"{path}: 'label_names' is not a JSON object: {exc}") from exc
-        truth = {
-            key: data[key] if key in data.files else None
-            for key in ("robot_joints_rad", "truth_separation_m", "truth_contact")
-        }
-        problem = _truth_problem(
-            int(distance.shape[0]),
-            truth["robot_joints_rad"],
-            truth["truth_separation_m"],
-            truth["truth_contact"],
-        )
-        if problem is not None:
-            raise DataFileError(f"{path}: {problem}")
-        joints = truth["robot_joints_rad"]
-        separation = truth["truth_separation_m"]
-        return Recording(
-            distance.astype(np.float32, copy=False),
-            amplitude.astype(np.uint16, copy=False),
-            timestamp,
-            camera,
-            labels,
-            label_names,
-            None if joints is None else joints.astype(np.float64, copy=False),
-            None if separation is None else separation.astype(np.float32, copy=False),
-            truth["truth_contact"],
-        )
+            label_names = {int(k): str(v) for k, v in json.loads(str(data["label_names"])).items()}
+        except (ValueError, AttributeError) as exc:
+            raise DataFileError(f"{path}: 'label_names' is not a JSON object: {exc}") from exc
+    truth = {
+        key: data[key] if key in data else None
+        for key in ("robot_joints_rad", "truth_separation_m", "truth_contact")
+    }
+    problem = _truth_problem(
+        int(distance.shape[0]),
+        truth["robot_joints_rad"],
+        truth["truth_separation_m"],
+        truth["truth_contact"],
+    )
+    if problem is not None:
+        raise DataFileError(f"{path}: {problem}")
+    joints = truth["robot_joints_rad"]
+    separation = truth["truth_separation_m"]
+    return Recording(
+        distance.astype(np.float32, copy=False),
+        amplitude.astype(np.uint16, copy=False),
+        timestamp,
+        camera,
+        labels,
+        label_names,
+        None if joints is None else joints.astype(np.float64, copy=False),
+        None if separation is None else separation.astype(np.float32, copy=False),
+        truth["truth_contact"],
+    )

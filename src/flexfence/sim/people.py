@@ -264,7 +264,20 @@ class Person:
         after leaving)."""
         if t_s < self.spec.enter_s or (self.exit_s is not None and t_s >= self.exit_s):
             return None
-        return self.pose_at(t_s).xy_m
+        # Where the feet are needs no robot: a reach to a robot link moves only the arm.
+        for segment in self.segments:
+            if segment.start_s <= t_s < segment.end_s:
+                return self._segment_xy(segment, t_s)
+        if not self.segments:
+            return np.asarray(self.spec.start_m, dtype=float)
+        return self._final[0]
+
+    @staticmethod
+    def _segment_xy(segment: _Segment, t_s: float) -> np.ndarray:
+        """Ground position (2,) at ``t_s`` within ``segment``: linear from start to end."""
+        duration = segment.end_s - segment.start_s
+        fraction = (t_s - segment.start_s) / duration if duration > 0 else 1.0
+        return segment.from_xy + (segment.to_xy - segment.from_xy) * fraction
 
     def breakpoints(self) -> list[float]:
         """Times where the ground motion may change direction or speed (sorted)."""
@@ -339,7 +352,7 @@ class Person:
         elapsed = t_s - segment.start_s
         duration = segment.end_s - segment.start_s
         fraction = elapsed / duration if duration > 0 else 1.0
-        xy = segment.from_xy + (segment.to_xy - segment.from_xy) * fraction
+        xy = self._segment_xy(segment, t_s)
         phase = segment.phase_before_rad
         walking = segment.moves
         if walking:

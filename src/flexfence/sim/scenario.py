@@ -13,7 +13,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from flexfence.config import format_validation_error, read_toml
@@ -29,7 +36,8 @@ MAX_REACH_SPEED_M_S = 2.0  # EN ISO 13855 hand and arm approach speed
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # NaN and infinity are no position, size or time.
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 _WHOLE = "scenario_as_a_whole"  # error type of the checks of the scenario as a whole
@@ -160,6 +168,13 @@ class ObjectSpec(_Strict):
     position_m: Vec2 | None = None
     carried_by: str | None = None
     material: Literal["cardboard", "dark"] = "cardboard"
+
+    @field_validator("size_m")
+    @classmethod
+    def _positive_sides(cls, size_m: Vec3) -> Vec3:
+        if min(size_m) <= 0.0:
+            raise ValueError(f"every side of a box must be longer than 0 m, got {list(size_m)}")
+        return size_m
 
     @model_validator(mode="after")
     def _placed_or_carried(self) -> ObjectSpec:
