@@ -23,12 +23,19 @@ import typer
 
 from flexfence.errors import ConfigError, FlexfenceError
 
+# Plain help texts (no rich markup): a switch shows no value type, and "[robot]" in a
+# help text stays as written.
+HELP_MARKUP = None
+
 app = typer.Typer(
     add_completion=False,
+    rich_markup_mode=HELP_MARKUP,
     no_args_is_help=True,
     help="flexfence: a flexible fence for an industrial robot arm watched by depth cameras.",
 )
-config_app = typer.Typer(no_args_is_help=True, help="Show or check a cell configuration.")
+config_app = typer.Typer(
+    no_args_is_help=True, rich_markup_mode=HELP_MARKUP, help="Show or check a cell configuration."
+)
 app.add_typer(config_app, name="config")
 
 
@@ -36,6 +43,33 @@ def _load_config(path: Path | None) -> Any:
     from flexfence.config import CellConfig, load_config
 
     return load_config(path) if path is not None else CellConfig()
+
+
+@contextlib.contextmanager
+def _quiet_logs() -> Any:
+    """Within the block flexfence logs only errors."""
+    logger = logging.getLogger("flexfence")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+def _check_output(option: str, path: Path | None, *, folder: bool = False) -> None:
+    """Refuse an output path whose folder does not exist, or that names a directory (or,
+    with ``folder``, a file): a mistyped folder name is an error, not a new folder."""
+    if path is None:
+        return
+    parent = path.parent
+    if not parent.is_dir():
+        what = "is not a folder" if parent.exists() else "does not exist"
+        raise ConfigError(f"{option} {path}: the folder {parent} {what}; create it first")
+    if folder and path.exists() and not path.is_dir():
+        raise ConfigError(f"{option} {path}: is a file, not a folder")
+    if not folder and path.is_dir():
+        raise ConfigError(f"{option} {path}: is a directory; give a file name")
 
 
 # --- config ----------------------------------------------------------------------
@@ -59,6 +93,16 @@ def config_show(
     typer.echo(to_toml(_load_config(config), comments=comments), nl=False)
 
 
+def _refuse_config_problems(path: Path, cfg: Any) -> None:
+    """Raise :class:`ConfigError` listing what ``config check`` finds unworkable."""
+    from flexfence.runtime.components import config_problems
+
+    with _quiet_logs():
+        problems = config_problems(cfg)
+    if problems:
+        raise ConfigError("\n".join(f"{path}: {problem}" for problem in problems))
+
+
 @config_app.command("check")
 def config_check(
     file: Annotated[Path, typer.Argument(help="Cell config TOML to validate.")],
@@ -67,7 +111,10 @@ def config_check(
     from flexfence.config import load_config
     from flexfence.runtime.components import config_problems
 
-    problems = config_problems(load_config(file))
+    config = load_config(file)
+    # The planner built for the check logs what it finds; the check reports it once, below.
+    with _quiet_logs():
+        problems = config_problems(config)
     if problems:
         for problem in problems:
             typer.echo(f"{file}: {problem}", err=True)
@@ -107,6 +154,8 @@ def sim(
         return
     if (scenario is None) == (scenario_file is None):
         raise ConfigError("give exactly one of --scenario NAME or --scenario-file FILE (or --list)")
+    _check_output("--out", out)
+    _check_output("--preview", preview)
     spec = load_builtin(scenario) if scenario is not None else load_scenario_file(scenario_file)  # type: ignore[arg-type]
     cfg = _load_config(config)
     duration = spec.duration_s if seconds is None else seconds
@@ -181,6 +230,7 @@ def record(
 
     if (scenario is None) == (scenario_file is None):
         raise ConfigError("give exactly one of --scenario NAME or --scenario-file FILE")
+    _check_output("--out", out)
     spec = load_builtin(scenario) if scenario is not None else load_scenario_file(scenario_file)  # type: ignore[arg-type]
     duration = spec.duration_s if seconds is None else seconds
     if duration <= 0:
@@ -223,7 +273,9 @@ def _pixel_pair(text: str | None) -> tuple[float, float] | None:
 
 @app.command()
 def perceive(
-    input_: Annotated[Path, typer.Option("--input", help="Recording (.npz) to study.")],
+    input_: Annotated[
+        Path, typer.Option("--input", help="Recording (.npz, or MCAP: its first camera).")
+    ],
     out: Annotated[Path, typer.Option(help="Write the per-frame results (.npz) here.")],
     background: Annotated[
         Path | None, typer.Option(help="Background file (default: build from the first frames).")
@@ -254,11 +306,13 @@ def perceive(
     from flexfence.perception.background import load_background
     from flexfence.perception.background import save_background as write_background
     from flexfence.perception.offline import learn_background, perceive_recording
-    from flexfence.sensors.recording import read_recording, write_npz_atomic
+    from flexfence.sensors.recording import write_npz_atomic
 
     if background is not None and (background_frames is not None or save_background):
         raise ConfigError("give --background FILE or --background-frames K, not both")
-    recording = read_recording(input_)
+    _check_output("--out", out)
+    _check_output("--save-background", save_background)
+    recording = _read_any_recording(input_)
     cfg = _load_config(config)
     if offset_mm is not None:
         cfg = _with_perception(cfg, offset_mm=offset_mm)
@@ -391,6 +445,7 @@ def calibrate(
 
     if method not in ("three-point", "auto"):
         raise ConfigError(f"--method must be three-point or auto, got {method!r}")
+    _check_output("--out", out)
     pixels = None
     if marker_pixels is not None:
         pairs = [_pixel_pair(part) for part in marker_pixels.split(";")]
@@ -510,6 +565,7 @@ def robot_sim(
 
 safety_app = typer.Typer(
     invoke_without_command=True,
+    rich_markup_mode=HELP_MARKUP,
     help="Safety-distance report and commissioning calculator (docs/safety.md).",
 )
 app.add_typer(safety_app, name="safety")
@@ -517,6 +573,16 @@ app.add_typer(safety_app, name="safety")
 
 def _mm(value: float | None) -> float | None:
     return None if value is None else value / 1000.0
+
+
+def _check_non_negative(options: dict[str, float | None]) -> None:
+    """Raise :class:`ConfigError` naming the first option given as a negative or not finite
+    number (the formulas' own checks would name their symbols, in SI units)."""
+    import math
+
+    for name, value in options.items():
+        if value is not None and not (math.isfinite(value) and value >= 0.0):
+            raise ConfigError(f"{name} must be a number >= 0, got {value:g}")
 
 
 @safety_app.callback()
@@ -579,6 +645,18 @@ def safety(
         return
     if detection_capability_mm is None:
         raise ConfigError("--detection-capability-mm is required")
+    _check_non_negative(
+        {
+            "--detection-capability-mm": detection_capability_mm,
+            "--reaction-time-ms": reaction_time_ms,
+            "--target-distance-mm": target_distance_mm,
+            "--robot-speed-mm-s": robot_speed_mm_s,
+            "--stop-time-ms": stop_time_ms,
+            "--position-uncertainty-mm": position_uncertainty_mm,
+            "--robot-uncertainty-mm": robot_uncertainty_mm,
+            "--human-speed-mm-s": human_speed_mm_s,
+        }
+    )
     if robot_speed_mm_s is None or robot_uncertainty_mm is None:
         cell = _load_config(config)
         if robot_speed_mm_s is None:
@@ -631,6 +709,7 @@ def safety_add_stop_time(
     note: Annotated[str, typer.Option(help="Free text: load, axis, pose.")] = "",
 ) -> None:
     """Record one robot stop-time measurement (EN ISO 13855:2024 asks for cold and warm)."""
+    _check_output("FILE", file)
     from flexfence.safety.commissioning import StopTimeMeasurement, append_stop_time
 
     try:
@@ -648,7 +727,10 @@ def safety_add_stop_time(
 
 
 def _read_any_recording(path: Path) -> Any:
-    if path.suffix == ".mcap":
+    """A recording of one camera from an MCAP or a ``.npz`` file, told apart by content."""
+    from flexfence.persistence import is_mcap
+
+    if is_mcap(path):
         from flexfence.sensors.mcap_recording import read_mcap_recording
 
         return read_mcap_recording(path)
@@ -716,6 +798,8 @@ def run(
         raise ConfigError(f"--mode must be one of {', '.join(PLANNER_MODES)}; got {mode!r}")
     if seconds is not None and seconds <= 0:
         raise ConfigError(f"--seconds must be positive, got {seconds}")
+    _check_output("--record", record_to)
+    _check_output("--data-dir", data_dir, folder=True)
     address = parse_host_port(robot) if robot is not None else None
     spec = (
         load_scenario_file(scenario_file)
@@ -727,6 +811,8 @@ def run(
 
     clock = WallClock()
     cfg = exchange.load_config(config, clock.now())
+    if config is not None:
+        _refuse_config_problems(config, cfg)
     run_mode = cfg.planning.mode if mode is None else mode
     # an option typed, else the config's sim.seed, else the scenario's own seed
     run_seed = seed if seed is not None else cfg.sim.seed if cfg.sim.seed is not None else spec.seed
@@ -884,18 +970,59 @@ class _Keys:
         return os.read(self.stream.fileno(), 64).decode(errors="ignore") if ready else ""
 
 
-def _live_status(live: Any, seconds: float | None, keys: _Keys | None = None) -> None:
+class _ConsoleLogHandler(logging.Handler):
+    """Log records printed through a rich console, so that they appear above its live status
+    line instead of glued onto it (rich moves the live line down under each print)."""
+
+    def __init__(self, console: Any) -> None:
+        super().__init__()
+        self.console = console
+
+    def emit(self, record: logging.LogRecord) -> None:
+        from rich.text import Text
+
+        try:
+            # A Text is printed as written: a "[robot]" in a message is no markup.
+            self.console.print(Text(self.format(record)), soft_wrap=True)
+        except Exception:
+            self.handleError(record)
+
+
+@contextlib.contextmanager
+def _logs_through(console: Any) -> Any:
+    """Within the block every log record goes through ``console`` (same format and level)."""
+    root = logging.getLogger()
+    saved = root.handlers[:]
+    handler = _ConsoleLogHandler(console)
+    handler.setFormatter(logging.Formatter(LOG_FORMAT, LOG_DATE_FORMAT))
+    for old in saved:
+        if old.formatter is not None:
+            handler.setFormatter(old.formatter)
+            break
+    root.handlers = [handler]
+    try:
+        yield
+    finally:
+        root.handlers = saved
+
+
+def _live_status(
+    live: Any, seconds: float | None, keys: _Keys | None = None, console: Any = None
+) -> None:
+    """The one-line live status on stderr (``console``: a rich console instead) until
+    ``seconds`` have passed or Ctrl-C; log records print above it."""
     import time
 
     from rich.console import Console
     from rich.live import Live
     from rich.text import Text
 
-    console = Console(stderr=True)
+    console = Console(stderr=True) if console is None else console
     end = None if seconds is None else time.monotonic() + seconds
     message, message_until = "", 0.0
     with (
         _Keys() if keys is None else keys as reader,
+        _logs_through(console),
         Live(Text(""), console=console, refresh_per_second=8, transient=False) as view,
     ):
         hint = f" | {RESET_KEY}: operator reset" if reader.interactive else ""
@@ -1003,6 +1130,7 @@ def evaluate(
             raise ConfigError("give --campaign N or a scenario, not both")
         if campaign < 1:
             raise ConfigError(f"--campaign must be at least 1, got {campaign}")
+        _check_output("--out", out, folder=True)
         _evaluate_campaign(
             campaign, seed or 0, cfg, seconds, workers, out, json_, exact_calibration
         )
@@ -1138,6 +1266,7 @@ def coverage(
 
     if frames is not None and frames < 1:
         raise ConfigError(f"--frames must be at least 1, got {frames}")
+    _check_output("--out", out)
     result = cell_coverage(
         _load_config(config), data_dir, acquire=acquire, seed=seed, frames=frames
     )
@@ -1172,9 +1301,14 @@ def bench(
             typer.echo(f"{key:28s} {value:10.3f}")
 
 
+LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s"
+"""Log lines carry the local wall-clock time, so the operator can tell when a stop came."""
+LOG_DATE_FORMAT = "%H:%M:%S"
+
+
 def main() -> None:
     """Entry point: run the app, turning flexfence errors into a message and exit code 2."""
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=logging.WARNING, format=LOG_FORMAT, datefmt=LOG_DATE_FORMAT)
     try:
         # Without standalone mode click hands back an Exit's code instead of exiting.
         code = app(standalone_mode=False)

@@ -79,6 +79,15 @@ def _npz_kind_problem(head: bytes) -> str | None:
     return None
 
 
+def is_mcap(path: str | Path) -> bool:
+    """The file at ``path`` begins as an MCAP file does (False when it cannot be read)."""
+    try:
+        with Path(path).open("rb") as handle:
+            return handle.read(len(_MCAP_MAGIC)) == _MCAP_MAGIC
+    except OSError:
+        return False
+
+
 def load_npz(path: str | Path, what: str, max_bytes: int = MAX_NPZ_BYTES) -> dict[str, Any]:
     """Every array of the ``.npz`` file ``path``, by name (without ``.npy``).
 

@@ -346,6 +346,8 @@ def load_calibration(path: str | Path, camera: CameraModel | None = None) -> Cal
         the points are degenerate), or made for another camera or resolution.
     """
     path = Path(path)
+    if path.is_dir():
+        raise DataFileError(f"{path}: is a directory, not a calibration file")
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError as exc:

@@ -21,7 +21,7 @@ predicate of "a contact is seen", used by the latch and by the operator reset al
 >>> latch = ContactLatch("moving")
 >>> moving = RobotState(t_s=1.0, q_rad=np.zeros(6), T_base_tcp=np.eye(4), moving=True)
 >>> latch.update(PerceptionSnapshot(timestamp=1.0, contact=True), moving, clear=False)
-'contact with the moving robot at t=1.000 s: stopped until an operator reset'
+'contact with the moving robot: stopped until an operator reset'
 >>> latch.reset(PerceptionSnapshot(timestamp=1.1)), latch.latched
 (True, False)
 """
@@ -103,9 +103,9 @@ class ContactLatch:
                     if self.policy == "moving" and not thesis
                     else "contact"
                 )
-                self.reason = (
-                    f"{what} at t={result.timestamp:.3f} s: stopped until an operator reset"
-                )
+                # No time in the text: a live run's clock is the machine's monotonic one,
+                # meaningless to an operator; the log line carries the wall-clock time.
+                self.reason = f"{what}: stopped until an operator reset"
                 log.warning("%s", self.reason)
                 return self.reason
             if not self.holding:
