@@ -296,3 +296,20 @@ def test_thesis_method_fills_the_new_fields(
     assert result.link_separation_m.shape == (6,)
     assert np.all(result.link_separation_m == result.separation_m) and result.separation_m > 0
     assert np.isnan(result.link_robot_point_m).all()
+
+
+@pytest.mark.parametrize(("contact_distance_m", "contact"), [(0.04, False), (0.12, True)])
+def test_the_contact_distance_setting_is_in_metres(
+    cell: tuple[CameraModel, CalibrationRecord, NDArray[np.float32]],
+    contact_distance_m: float,
+    contact: bool,
+) -> None:
+    """A forearm 8 cm off the robot's: a contact within 0.12 m, none within 0.04 m. Read in
+    mm (x 1000 or / 1000) the setting would flag both or neither."""
+    camera, calibration, floor = cell
+    robot = link_capsules(default_arm(), Q_WORK)
+    arm = _beside(robot[3], 0.08, 0.05)
+    frame = _with_body(camera, calibration, _robot_frame(camera, calibration, floor, Q_WORK), arm)
+    result = _process(_pipeline(cell, contact_distance_m=contact_distance_m), frame, Q_WORK)
+    assert result.object_count >= 1
+    assert result.contact is contact

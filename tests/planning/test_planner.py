@@ -573,3 +573,45 @@ def test_the_state_at_the_capture_time_not_the_latest() -> None:
     assert not command.stop
     # Outside the history state_at gives None: a stop.
     assert make("ssm").step(result, state_at(history, 1.2, max_gap_s=0.05), 1.21).stop
+
+
+def test_the_speed_up_wait_counts_from_the_first_higher_demand() -> None:
+    """A lower demand among the higher ones does not restart the wait (docs/planning.md):
+    released exactly clear_time_s after the first of them, at the lowest of them. The
+    times are exact binary fractions, so the boundary is exact too."""
+    planner = make("speed", calibrated=False, clear_time_s=0.5)
+
+    def step(px: float, t: float) -> float:
+        cmd = planner.step(FakeResult(timestamp=t, distance_px=px), state_at_tcp(TCP, t_s=t), t)
+        return 0.0 if cmd.stop else cmd.speed_fraction
+
+    assert step(4.0, 0.0) == 0.0  # a stop
+    assert step(20.0, 0.125) == 0.0  # full speed asked: the wait starts
+    assert step(12.0, 0.25) == 0.0  # 70 % asked, lower: the wait goes on, not anew
+    assert step(12.0, 0.5) == 0.0
+    assert step(12.0, 0.625) == pytest.approx(0.7)  # 0.5 s after the first: the lowest
+
+
+def test_a_point_exactly_on_a_fields_radius_is_inside_it() -> None:
+    """docs/planning.md: on the protective radius the robot stops, on the warning radius it
+    slows; a hair beyond, the next field applies (2.25 and 2.75 are exact in float32)."""
+    from flexfence.planning.zones import zone_speed
+
+    fields = {"protective_m": 2.25, "warning_m": 2.75, "warning_fraction": 0.3}
+
+    def field_at(r: float) -> str:
+        points = np.array([[r, 0.0, 1.0]], np.float32)
+        return zone_speed(points, **fields).field  # type: ignore[arg-type]
+
+    beyond = float(np.nextafter(np.float32(2.25), np.float32(3.0)))
+    assert field_at(2.25) == "protective"
+    assert field_at(beyond) == "warning"
+    assert field_at(2.75) == "warning"
+    assert field_at(float(np.nextafter(np.float32(2.75), np.float32(3.0)))) == "clear"
+    # The planner reads the configured radii in mm: the default 2250 mm field, exactly.
+    planner = make("static-zones")
+    on_radius = FakeResult(object_points_m=np.array([[0.0, -2.25, 1.0]], np.float32))
+    cmd = planner.step(on_radius, state_at_tcp(TCP), 0.0)
+    assert cmd.stop and "protective" in cmd.reason
+    just_out = FakeResult(object_points_m=np.array([[0.0, -beyond, 1.0]], np.float32))
+    assert make("static-zones").step(just_out, state_at_tcp(TCP), 0.0).speed_fraction == 0.3

@@ -1,5 +1,7 @@
 """People: ten capsules, walking and reaching speeds, crouching, feet on the floor."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -74,3 +76,30 @@ def test_not_present_before_entering() -> None:
     person = _person({"type": "stand", "duration_s": 1.0}, enter_s=2.0)
     assert person.capsules_at(1.0) == []
     assert len(person.capsules_at(2.5)) == 10
+
+
+def test_a_reach_to_a_robot_link_needs_no_robot_section(tmp_path: Path) -> None:
+    """Without [robot] the robot still runs (the default routine, or the planner's in a
+    run): the scenario loads though another person's path is checked against the
+    reacher's, and the hand lands on the link's surface."""
+    from flexfence.config import CellConfig
+    from flexfence.geometry.capsules import min_capsule_distance
+    from flexfence.sim.scenario import load_scenario_file
+    from flexfence.sim.world import SimWorld
+
+    path = tmp_path / "reach.toml"
+    path.write_text(
+        'name = "reach"\nduration_s = 3.0\n\n'
+        '[[people]]\nname = "op"\nstart_m = [1.3, 0.45]\n\n'
+        '[[people.actions]]\ntype = "reach"\ntarget_robot_link = "wrist"\nhold_s = 1.0\n\n'
+        '[[people]]\nname = "other"\nstart_m = [2.5, -1.0]\n\n'
+        '[[people.actions]]\ntype = "walk"\nto_m = [2.5, 1.0]\n'
+    )
+    spec = load_scenario_file(path)
+    world = SimWorld(spec, CellConfig(), seed=0)
+    gaps = []
+    for t in np.arange(0.0, 2.5, 0.1):
+        truth = world.truth_at(float(t))
+        wrist = [c for c in truth.robot if c.name == "wrist"]
+        gaps.append(min_capsule_distance(wrist, truth.people["op"]))
+    assert min(gaps) <= 0.0 < gaps[0]  # the hand touches the wrist, from a distance
