@@ -264,3 +264,19 @@ def test_run_refuses_what_config_check_refuses(
     )
     _refused(code, out, f"{path}: planning.reaction_time_ms: 5 ms is below")
     assert not data_dir.exists()
+
+
+def test_safety_options_are_named_in_range_errors(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    code, out = _flexfence(
+        capsys,
+        monkeypatch,
+        "safety",
+        "--detection-capability-mm",
+        "20",
+        "--reaction-time-ms",
+        "-5",
+    )
+    _refused(code, out, "--reaction-time-ms must be a number >= 0, got -5")
+    assert "T_s" not in out

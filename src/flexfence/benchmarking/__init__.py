@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-# Modules in the order they run; each later issue adds its own.
+# Modules in the order they run; a newly benchmarked part adds its own.
 MODULES = ("render", "perception", "protocol", "planning")
 
 

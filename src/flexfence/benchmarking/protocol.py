@@ -1,4 +1,4 @@
-"""Round trips of the XML protocol on loopback (issues 4 and 9).
+"""Round trips of the XML protocol on loopback (docs/protocol.md).
 
 A simulated controller runs on its own thread on 127.0.0.1.
 
