@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -119,9 +120,16 @@ def load_npz(path: str | Path, what: str, max_bytes: int = MAX_NPZ_BYTES) -> dic
         raise
     except DataFileError:
         raise
-    except (OSError, EOFError, ValueError, zipfile.BadZipFile, NotImplementedError) as exc:
-        # OSError: unreadable; BadZipFile, EOFError, ValueError: a damaged archive or
-        # array; NotImplementedError: a compression zipfile cannot undo.
+    except (
+        OSError,
+        EOFError,
+        ValueError,
+        zipfile.BadZipFile,
+        zlib.error,
+        NotImplementedError,
+    ) as exc:
+        # OSError: unreadable; BadZipFile, EOFError, ValueError, zlib.error: a damaged
+        # archive, member or array; NotImplementedError: a compression zipfile cannot undo.
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
         raise DataFileError(f"{path}: not a readable {what}: {reason}") from exc
     except MemoryError as exc:  # pragma: no cover - the bound above makes this rare

@@ -30,6 +30,7 @@ import hashlib
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -342,10 +343,28 @@ def load_calibration(path: str | Path, camera: CameraModel | None = None) -> Cal
     ------
     DataFileError
         Missing, unreadable, not a calibration file, wrong version, corrupt
-        (checksum), inconsistent (stored and recomputed transform differ, or
-        the points are degenerate), or made for another camera or resolution.
+        (checksum), inconsistent (stored and recomputed transform differ, the
+        points are degenerate, or a value overflows), or made for another camera
+        or resolution.
     """
     path = Path(path)
+    try:
+        # A value that overflows its type, or a fit on it that numpy or scipy warns about
+        # (points that define no rotation well), is an error of the file: never used.
+        with (
+            np.errstate(over="raise", invalid="raise", divide="raise"),
+            warnings.catch_warnings(),
+        ):
+            warnings.simplefilter("error")
+            return _load_calibration(path, camera)
+    except (OverflowError, FloatingPointError, Warning) as exc:
+        raise DataFileError(
+            f"{path}: inconsistent calibration file: {exc}; run `flexfence calibrate` again"
+        ) from exc
+
+
+def _load_calibration(path: Path, camera: CameraModel | None) -> CalibrationRecord:
+    """:func:`load_calibration` without the guard against overflowing values."""
     if path.is_dir():
         raise DataFileError(f"{path}: is a directory, not a calibration file")
     try:

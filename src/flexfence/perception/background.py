@@ -527,24 +527,26 @@ def load_background(path: str | Path, camera: CameraModel | None = None) -> Back
     if _checksum(metadata_json, contents) != stored_checksum:
         raise DataFileError(f"{path}: checksum mismatch, the file is corrupt; record it again")
     try:
-        background = Background(
-            distance_m=contents["distance_m"].astype(np.float32, copy=False),
-            minimum_m=contents["minimum_m"].astype(np.float32, copy=False),
-            sigma_m=contents["sigma_m"].astype(np.float32, copy=False),
-            invalid_count=contents["invalid_count"].astype(np.int32, copy=False),
-            unusable=contents["unusable"].astype(bool, copy=False),
-            n_frames=int(metadata["n_frames"]),
-            camera_id=str(metadata["camera_id"]),
-            width_px=int(metadata["width_px"]),
-            height_px=int(metadata["height_px"]),
-            created_s=float(metadata["created_s"]),
-            never_seen=(
-                contents["never_seen"].astype(bool, copy=False)
-                if "never_seen" in contents
-                else None
-            ),
-        )
-    except (KeyError, ValueError, TypeError) as exc:
+        # A value that does not fit its type (a cast that overflows) is an error.
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            background = Background(
+                distance_m=contents["distance_m"].astype(np.float32, copy=False),
+                minimum_m=contents["minimum_m"].astype(np.float32, copy=False),
+                sigma_m=contents["sigma_m"].astype(np.float32, copy=False),
+                invalid_count=contents["invalid_count"].astype(np.int32, copy=False),
+                unusable=contents["unusable"].astype(bool, copy=False),
+                n_frames=int(metadata["n_frames"]),
+                camera_id=str(metadata["camera_id"]),
+                width_px=int(metadata["width_px"]),
+                height_px=int(metadata["height_px"]),
+                created_s=float(metadata["created_s"]),
+                never_seen=(
+                    contents["never_seen"].astype(bool, copy=False)
+                    if "never_seen" in contents
+                    else None
+                ),
+            )
+    except (KeyError, ValueError, TypeError, OverflowError, FloatingPointError) as exc:
         raise DataFileError(f"{path}: inconsistent background file: {exc}") from exc
     if camera is not None:
         background.check_camera(camera, str(path))

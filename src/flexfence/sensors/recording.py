@@ -159,8 +159,10 @@ def read_recording(path: str | Path) -> Recording:
     except FileNotFoundError as exc:
         raise DataFileError(f"{path}: no such file") from exc
     try:
-        return _recording_from(data, path)
-    except (ValueError, TypeError, OverflowError) as exc:
+        # A value that does not fit its type (a cast that overflows) is an error too.
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            return _recording_from(data, path)
+    except (ValueError, TypeError, OverflowError, FloatingPointError) as exc:
         # what the checks below do not name: a value numpy or the camera model refuses
         raise DataFileError(f"{path}: inconsistent recording: {exc}") from exc
 

@@ -26,8 +26,16 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 from flexfence.config import format_validation_error, read_toml
 from flexfence.errors import ConfigError
 
-Vec2 = tuple[float, float]
-Vec3 = tuple[float, float, float]
+MAX_EXTENT_M = 100.0
+"""Largest coordinate or size (m) in a scenario. chosen: far beyond any cell (the simulated
+one spans a few metres), so a mistyped value is refused instead of overflowing the checks."""
+MAX_SCENARIO_S = 3600.0
+"""Longest time (s) a scenario's durations, holds, starts and stops may name. chosen: an
+hour, far beyond any scenario run, so a mistyped value cannot make a timeline endless."""
+
+Metres = Annotated[float, Field(ge=-MAX_EXTENT_M, le=MAX_EXTENT_M)]
+Vec2 = tuple[Metres, Metres]
+Vec3 = tuple[Metres, Metres, Metres]
 Joints = tuple[float, float, float, float, float, float]
 
 MAX_WALK_SPEED_M_S = 2.5  # a person runs at 2.5 m/s and more; a safety system is tested there
@@ -74,14 +82,14 @@ class Stand(_Strict):
     """Stand still for ``duration_s``."""
 
     type: Literal["stand"]
-    duration_s: float = Field(gt=0.0)
+    duration_s: float = Field(gt=0.0, le=MAX_SCENARIO_S)
 
 
 class Crouch(_Strict):
     """Go down into a crouch, stay, come back up; ``depth_m`` is how far the hips drop."""
 
     type: Literal["crouch"]
-    duration_s: float = Field(gt=0.0)
+    duration_s: float = Field(gt=0.0, le=MAX_SCENARIO_S)
     depth_m: float = Field(0.45, gt=0.0, le=0.7)
 
 
@@ -93,7 +101,7 @@ class Reach(_Strict):
     target_robot_link: str | None = None
     arm: Literal["right", "left"] = "right"
     speed_m_s: float = Field(1.5, gt=0.0, le=MAX_REACH_SPEED_M_S)
-    hold_s: float = Field(1.0, ge=0.0)
+    hold_s: float = Field(1.0, ge=0.0, le=MAX_SCENARIO_S)
 
     @model_validator(mode="after")
     def _one_target(self) -> Reach:
@@ -107,7 +115,7 @@ class SetDown(_Strict):
 
     type: Literal["set_down"]
     object: str
-    duration_s: float = Field(1.0, gt=0.0)
+    duration_s: float = Field(1.0, gt=0.0, le=MAX_SCENARIO_S)
 
 
 class PickUp(_Strict):
@@ -115,7 +123,7 @@ class PickUp(_Strict):
 
     type: Literal["pick_up"]
     object: str
-    duration_s: float = Field(1.0, gt=0.0)
+    duration_s: float = Field(1.0, gt=0.0, le=MAX_SCENARIO_S)
 
 
 class Leave(_Strict):
@@ -133,9 +141,11 @@ class Wander(_Strict):
 
     type: Literal["wander"]
     area: str
-    duration_s: float = Field(gt=0.0)
+    duration_s: float = Field(gt=0.0, le=MAX_SCENARIO_S)
     speed_m_s: float = Field(1.0, gt=0.0, le=MAX_WALK_SPEED_M_S)
-    max_pause_s: float = Field(2.0, ge=0.0, description="Pauses are uniform in [0, max_pause_s].")
+    max_pause_s: float = Field(
+        2.0, ge=0.0, le=MAX_SCENARIO_S, description="Pauses are uniform in [0, max_pause_s]."
+    )
 
 
 Action = Annotated[
@@ -156,7 +166,9 @@ class PersonSpec(_Strict):
     )
     height_m: float = Field(1.78, ge=1.2, le=2.1)
     clothing: Literal["normal", "dark"] = "normal"
-    enter_s: float = Field(0.0, ge=0.0, description="Time the person appears in the cell.")
+    enter_s: float = Field(
+        0.0, ge=0.0, le=MAX_SCENARIO_S, description="Time the person appears in the cell."
+    )
     actions: list[Action] = Field(default_factory=list)
 
 
@@ -208,8 +220,10 @@ class RobotProgram(_Strict):
         min_length=1,
     )
     speed_fraction: float = Field(0.3, gt=0.0, le=1.0)
-    dwell_s: float = Field(0.5, ge=0.0, description="Pause at each waypoint.")
-    stop_at_s: float | None = Field(None, ge=0.0, description="Robot stands still from then on.")
+    dwell_s: float = Field(0.5, ge=0.0, le=MAX_SCENARIO_S, description="Pause at each waypoint.")
+    stop_at_s: float | None = Field(
+        None, ge=0.0, le=MAX_SCENARIO_S, description="Robot stands still from then on."
+    )
     tool_marker_radius_m: float | None = Field(
         None,
         gt=0.0,
@@ -258,7 +272,7 @@ class Scenario(_Strict):
     name: str = Field(min_length=1)
     description: str = ""
     seed: int = 0
-    duration_s: float = Field(10.0, gt=0.0)
+    duration_s: float = Field(10.0, gt=0.0, le=MAX_SCENARIO_S)
     markers: bool = Field(False, description="Place the three reference balls (thesis 3.3).")
     robot: RobotProgram = RobotProgram()
     areas: list[Area] = Field(default_factory=list)
