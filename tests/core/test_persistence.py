@@ -32,3 +32,19 @@ def test_the_file_gets_the_usual_permissions(tmp_path: Path) -> None:
     finally:
         os.umask(umask)
     assert (tmp_path / "f.bin").stat().st_mode & 0o777 == 0o644
+
+
+def test_a_directory_in_place_of_the_file_is_refused_and_kept(tmp_path: Path) -> None:
+    from flexfence.errors import DataFileError
+
+    target = tmp_path / "background-cam0.npz"
+    target.mkdir()
+    with pytest.raises(DataFileError, match="is a directory"):
+        with atomic_open(target) as handle:
+            handle.write(b"x")
+    assert target.is_dir() and not list(tmp_path.glob(".*.tmp"))
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    with pytest.raises(DataFileError, match="cannot write"):
+        with atomic_open(blocked / "inside.json", "w") as handle:
+            handle.write("x")
