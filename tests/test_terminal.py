@@ -43,7 +43,7 @@ class _NoKeys:
 def test_a_log_record_prints_on_its_own_line_above_the_status() -> None:
     """A record logged while the live line shows goes through the same console, which
     clears the line first: it never sticks to the end of the status text."""
-    logged = []
+    logged: list[int] = []
 
     def status() -> dict[str, object]:
         if not logged:

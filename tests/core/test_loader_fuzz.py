@@ -227,10 +227,9 @@ def test_npz_bytes(folder: Path, data: bytes) -> None:
     _loads_or_refuses(read_recording, folder / "run.npz", data)
 
 
-ARRAYS = hnp.arrays(
-    dtype=st.sampled_from(
-        [np.float32, np.float64, np.int16, np.uint16, np.int64, np.bool_, np.dtype("U3")]
-    ),
+DTYPES: list[Any] = [np.float32, np.float64, np.int16, np.uint16, np.int64, np.bool_, "U3"]
+ARRAYS: st.SearchStrategy[Any] = hnp.arrays(
+    dtype=st.sampled_from([np.dtype(d) for d in DTYPES]),
     shape=hnp.array_shapes(min_dims=0, max_dims=4, min_side=0, max_side=5),
 )
 

@@ -601,7 +601,7 @@ def test_a_point_exactly_on_a_fields_radius_is_inside_it() -> None:
 
     def field_at(r: float) -> str:
         points = np.array([[r, 0.0, 1.0]], np.float32)
-        return zone_speed(points, **fields).field  # type: ignore[arg-type]
+        return zone_speed(points, **fields).field
 
     beyond = float(np.nextafter(np.float32(2.25), np.float32(3.0)))
     assert field_at(2.25) == "protective"
