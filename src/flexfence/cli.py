@@ -1,7 +1,8 @@
 """The ``flexfence`` command line.
 
 Errors that flexfence raises on purpose are printed without a traceback and
-end the command with exit code 2.
+end the command with exit code 2 (docs/safety.md, "Bad input"). An output file
+must go into a folder that exists: a mistyped folder name is refused, not made.
 
 Precedence of every setting: the built-in default (thesis value or chosen, see
 ``flexfence config show --comments``) < the ``--config`` file < an option typed on

@@ -67,8 +67,8 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
 MAX_NPZ_BYTES = 2 * 1024**3
 """Largest decompressed size (bytes) of all arrays in one ``.npz`` data file.
 
-chosen: 2 GiB, about ten minutes of two 176 x 144 cameras with ground truth at 10 fps
-(docs/recording-format.md, "Limits"); larger claims are refused before anything is
+chosen: 2 GiB, about 17 minutes of one 176 x 144 camera at 10 fps with labels (8 bytes a
+pixel; docs/recording-format.md, "Limits"); larger claims are refused before anything is
 decompressed, so a small file that unpacks to gigabytes (a zip bomb) costs no memory.
 """
 
