@@ -172,3 +172,48 @@ def test_a_stage_that_misses_its_deadline_stops_the_robot(
     reason = steps[8].stop_reason or ""
     assert "perception stage took 250 ms (deadline 200 ms)" in reason
     assert steps[8].command is not None and steps[8].command.stop
+
+
+def _people_m(step: LockstepStep) -> dict[str, np.ndarray]:
+    """Each present person's capsule end points, float64 (K, 2, 3) m."""
+    return {
+        name: np.array([(c.a_m, c.b_m) for c in capsules])
+        for name, capsules in step.truth.people.items()
+        if capsules
+    }
+
+
+def test_a_run_longer_than_the_scenario_repeats_its_people_as_the_live_cell(
+    reach: Scenario, cell: CellConfig, background: Background
+) -> None:
+    """Scenario time is run time mod duration_s (as runtime.simcell loops it): the people
+    stand where they stood one duration earlier, while the robot's routine goes on."""
+    short = reach.model_copy(update={"duration_s": 2.0})
+    steps = list(run_lockstep(short, cell, seed=3, seconds=4.0, mode="off", background=background))
+    assert len(steps) == 40
+    assert steps[-1].t_s > short.duration_s
+    compared = 0
+    for i in range(20):
+        first, again = _people_m(steps[i]), _people_m(steps[i + 20])
+        assert first.keys() == again.keys()
+        for name in first:
+            np.testing.assert_allclose(first[name], again[name])
+            compared += 1
+    assert compared, "nobody in the cell to compare"
+    # The robot is not rewound: it is the motion core's, in run time, and its frames
+    # are stamped with the run's time (no frame counts as old after the wrap).
+    for s in steps:
+        np.testing.assert_allclose(s.truth.robot_joints_rad, s.robot_truth.q_rad)
+        assert s.frame is not None and s.frame.timestamp == s.t_s
+    assert all(s.command is not None and not s.command.stop for s in steps[1:])
+    # Without the loop the people hold their last scenario instant instead.
+    held = list(
+        Lockstep(short, cell, seed=3, seconds=4.0, mode="off", background=background, loop=False)
+    )
+    differs = 0
+    for i in range(20, 40):
+        looped, still = _people_m(steps[i]), _people_m(held[i])
+        differs += looped.keys() != still.keys() or any(
+            not np.allclose(looped[n], still[n]) for n in looped.keys() & still.keys()
+        )
+    assert differs

@@ -16,6 +16,9 @@ runs on threads, but as a discrete-event simulation on a
   time, perception and planner run when it is available, and the command reaches the
   controller ``settings.processing_latency_s`` later; the controller's stop reaction
   is the motion core's (cell config);
+* a run longer than the scenario repeats its people every ``duration_s`` (scenario
+  time ``t mod duration_s``) while the robot's routine goes on, as the live cell
+  loops (:mod:`flexfence.runtime.simcell`);
 * at equal times a poll comes first, so a frame captured on a poll gets the state
   read at its capture time exactly.
 
@@ -147,12 +150,18 @@ class Lockstep:
         planner: Any = None,
         truth_sink: dict[int, GroundTruth] | None = None,
         exact_calibration: bool = False,
+        loop: bool = True,
     ) -> None:
         if seconds <= 0:
             raise ValueError(f"seconds must be positive, got {seconds}")
         self.settings = settings if settings is not None else RuntimeSettings()
         self.clock = SimClock(0.0)
         self.world = SimWorld(scenario, config, seed=seed)
+        # As the live cell (runtime.simcell): the people repeat the scenario every
+        # duration_s while the robot's routine goes on, so a run longer than the
+        # scenario meets its people again, as `flexfence run` does.
+        self.loop_s = scenario.duration_s if loop else None
+        self._capture_s = 0.0  # run time of the step the world renders (its robot's pose)
         cam = self.world.cameras[0]
         self.period_s = 1.0 / cam.config.frame_rate_hz
         self.n_frames = max(1, round(seconds / self.period_s))
@@ -183,7 +192,7 @@ class Lockstep:
             q0_rad=self.world.routine.start_q,
         )
         core = self.core
-        self.world.joint_source = lambda t_s: core.sync(t_s).q_rad
+        self.world.joint_source = lambda _t: core.sync(self._capture_s).q_rad
         self.link = InProcessLink(core, self.clock)
         self.link_period_s = config.robot.loop_period_ms / 1000.0
         self.fence = build_fence(
@@ -225,6 +234,15 @@ class Lockstep:
         self.camera_running = True
         self.fence.stage_started(name)
 
+    def scenario_time(self, t_s: float) -> float:
+        """Scenario time (s) of run time ``t_s``: ``t_s mod duration_s`` when looping."""
+        return t_s % self.loop_s if self.loop_s else t_s
+
+    def _world_time(self, t_s: float) -> float:
+        """Pose the world's robot at run time ``t_s``; the scenario time to render."""
+        self._capture_s = t_s
+        return self.scenario_time(t_s)
+
     def _goals_reached(self) -> int:
         """The planner's work-routine goals reached, else the motion core's arrivals."""
         return self.goals.update() if self.goals.known else self.arrivals
@@ -248,7 +266,7 @@ class Lockstep:
         )
 
     def _dropped(self, seq: int, t_s: float) -> LockstepStep:
-        truth = self.world.step(t_s)
+        truth = self.world.step(self._world_time(t_s))
         return LockstepStep(
             t_s=t_s,
             frame=None,
@@ -306,19 +324,22 @@ class Lockstep:
                 schedule_next()
                 # One trigger for every camera perception uses: their frames of this
                 # capture travel with the primary's (Frame.companions).
+                t_world = self._world_time(t)
                 views = [
-                    (self.world.cameras[k], self.world.camera_render(k, t, due.seq))
+                    (self.world.cameras[k], self.world.camera_render(k, t_world, due.seq))
                     for k in self.camera_indices
                 ]
-                truth = self.world.step(t)
+                truth = self.world.step(t_world)
                 truth = replace(
                     truth,
                     labels={c.config.id: r.labels for c, r in views},
                     contact_seen=SimWorld.contact_seen(truth, views),
                 )
-                frame = views[0][1].frame
-                if len(views) > 1:
-                    frame = replace(frame, companions=tuple(r.frame for _, r in views[1:]))
+                # Stamped with the run's capture time, as the live camera stamps them.
+                frames = [replace(r.frame, timestamp=t) for _, r in views]
+                frame = frames[0]
+                if len(frames) > 1:
+                    frame = replace(frame, companions=tuple(frames[1:]))
                 if self.truth_sink is not None:
                     self.truth_sink[due.seq] = truth
                 pending = _Pending(due.seq, t, frame, truth, core_state(self.world.arm, state))
