@@ -756,6 +756,7 @@ def run(
         exchange=exchange,
         clock=clock,
         recorder=recorder,
+        cell_process=True,  # the simulated cell on the other core, as a real cell is
     )
     done = threading.Event()
     try:

@@ -6,6 +6,8 @@ how long something took; the timing claims are tested in lock-step.
 
 from __future__ import annotations
 
+import os
+import socket
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -19,6 +21,7 @@ from flexfence.config import CellConfig
 from flexfence.errors import DataFileError
 from flexfence.geometry.calibration_file import CalibrationRecord, save_calibration
 from flexfence.perception.background import Background, save_background
+from flexfence.runtime.cell_process import CellProcess
 from flexfence.runtime.components import (
     acquire_background_sim,
     truth_calibration,
@@ -27,6 +30,7 @@ from flexfence.runtime.exchange import Entry, Exchange
 from flexfence.runtime.fence import check_data_files
 from flexfence.runtime.run import DataFiles, LiveRun, prepare_data_files
 from flexfence.runtime.settings import RuntimeSettings
+from flexfence.runtime.simcell import SimCell
 from flexfence.runtime.watchdog import FaultEvent
 from flexfence.sim.camera import camera_model_from_config
 from flexfence.sim.scenario import Scenario
@@ -77,6 +81,12 @@ def make_run(
         run.stop()
 
 
+def _sim(run: LiveRun) -> SimCell:
+    """The run's simulated cell, in this process (the tests reach into it)."""
+    assert isinstance(run.cell, SimCell)
+    return run.cell
+
+
 def _wait_for(
     exchange: Exchange, name: str, predicate: Callable[[Entry[Any]], bool], timeout_s: float
 ) -> Entry[Any] | None:
@@ -119,7 +129,7 @@ def test_runs_and_the_world_follows_the_controller(make_run: Callable[..., LiveR
     assert frame is not None
     command = _wait_for(run.exchange, "command", lambda e: True, 10.0)
     assert command is not None and not command.value.stop
-    assert run.cell.core is not None
+    assert _sim(run).core is not None
     # The camera's world shows the controller's robot: the joints it rendered are ones
     # the controller reported (within one 20 ms reading of the moving robot).
     truth = run.cell.camera.last_truth
@@ -132,8 +142,10 @@ def test_runs_and_the_world_follows_the_controller(make_run: Callable[..., LiveR
     assert summary["frames"] >= 6
     assert summary["stop_reason_at_end"] is None
     # Stopped first: the controller got the stop before the stages and itself went down.
-    assert run.cell.core.state.phase in ("BRAKING", "STOPPED")
-    assert run.cell.core.state.stop_requested_s is not None
+    core = _sim(run).core
+    assert core is not None
+    assert core.state.phase in ("BRAKING", "STOPPED")
+    assert core.state.stop_requested_s is not None
 
 
 def test_stopping_the_camera_stage_stops_the_robot(make_run: Callable[..., LiveRun]) -> None:
@@ -161,8 +173,9 @@ def test_killing_the_controller_is_a_protective_stop(make_run: Callable[..., Liv
     run = make_run()
     run.start()
     assert _robot_moving(run)
-    assert run.cell.controller is not None
-    run.cell.controller.stop()
+    controller = _sim(run).controller
+    assert controller is not None
+    controller.stop()
     event = _wait_for(run.exchange, "event", _fault("link"), 5.0)
     assert event is not None
     assert "robot link lost" in event.value.reason
@@ -293,7 +306,7 @@ def test_a_person_in_the_path_stops_the_robot_in_the_world_over_tcp(
     )
     assert standing is not None
     # The world's robot (the controller's motion core) stands, and the camera sees it there.
-    core = run.cell.core
+    core = _sim(run).core
     assert core is not None and not core.state.moving
     truth = run.cell.camera.last_truth
     assert truth is not None
@@ -309,7 +322,7 @@ def test_an_external_controller_drives_the_world(
 
     with ControllerThread(robot=cell.robot) as controller:
         run = make_run(robot=("127.0.0.1", controller.port))
-        assert run.cell.controller is None
+        assert _sim(run).controller is None
         run.start()
         assert _robot_moving(run)
         assert _wait_for(run.exchange, "frame", lambda e: e.value.frame.seq >= 5, 10.0)
@@ -346,3 +359,62 @@ def test_the_live_run_fuses_both_cameras(
     got = _wait_for(run.exchange, "result", lambda e: e.value.result is not None, 10.0)
     assert got is not None and isinstance(got.value.result, FusedResult)
     assert got.value.result.camera_ids == ("cam0", "cam1")
+
+
+def test_a_cell_in_its_own_process_feeds_the_fence_and_ends_with_it(
+    make_run: Callable[..., LiveRun], caplog: pytest.LogCaptureFixture
+) -> None:
+    """`flexfence run`'s layout: the simulated cell (world, controller, cameras) in a
+    child process; frames come through the pipe on the fence's clock, the world follows
+    the controller, and stopping the run ends the child and its controller."""
+    run = make_run(cell_process=True)
+    assert isinstance(run.cell, CellProcess)
+    run.start()
+    assert _robot_moving(run)
+    entry = _wait_for(run.exchange, "frame", lambda e: e.value.frame.seq >= 5, 10.0)
+    assert entry is not None
+    frame = entry.value.frame
+    # Stamped on this process's clock (one monotonic clock for the machine).
+    assert 0.0 <= WallClock().now() - frame.timestamp < 5.0
+    assert len(frame.companions) == len(run.cell.camera_models) - 1
+    truth = run.cell.camera.last_truth
+    assert truth is not None
+    readings = np.array([s.q_rad for s in run.fence.link.history()])
+    gap = np.min(np.max(np.abs(readings - truth.robot_joints_rad), axis=1))
+    assert gap < np.radians(1.0)
+    port, pid = run.cell.port, run.cell.pid
+    run.stop()
+    assert run.summary()["stop_reason_at_end"] is None
+    assert not _alive(pid)
+    assert "killed" not in caplog.text  # it ended when told, not by force
+    with pytest.raises(OSError):
+        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+
+
+def test_the_cell_process_ends_when_the_fence_is_gone(cell: CellConfig, reach: Scenario) -> None:
+    """A fence that dies without a word (its end of the pipe closes): the child ends,
+    and its controller with it -- nothing keeps driving a robot nobody watches."""
+    process = CellProcess(reach, cell, seed=3)
+    process.start()
+    pid = process.pid
+    assert _alive(pid)
+    conn = process._conn
+    assert conn is not None
+    conn.close()  # as the kernel closes it when the fence's process dies
+    process._conn = None
+    process._process.join(10.0)
+    assert not process._process.is_alive()
+    process.stop()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A child that ended but was not yet reaped still answers; ask its state.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False

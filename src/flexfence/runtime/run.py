@@ -33,6 +33,7 @@ from flexfence.robot import kinematics
 from flexfence.robot.client import RobotClient
 from flexfence.robot.state import RobotState
 from flexfence.runtime.builder import build_fence
+from flexfence.runtime.cell_process import CellProcess
 from flexfence.runtime.components import (
     GoalCounter,
     acquire_background_sim,
@@ -245,6 +246,9 @@ class LiveRun:
     settings: runtime deadlines and limits.
     recorder: optional recorder stage.
     threads: the runtime's thread layout (:class:`~flexfence.runtime.threaded.Runtime`).
+    cell_process: run the simulated cell (world, controller, cameras) in a process of
+        its own (:mod:`flexfence.runtime.cell_process`; wall clock only; ignored with an
+        external ``robot``); else in this process, where tests can reach into it.
     """
 
     def __init__(
@@ -261,6 +265,7 @@ class LiveRun:
         recorder: RecorderLike | None = None,
         clock: Clock | None = None,
         threads: Literal["pipeline", "stages"] = "pipeline",
+        cell_process: bool = False,
     ) -> None:
         self.config = config
         self.scenario = scenario
@@ -277,14 +282,22 @@ class LiveRun:
 
             external = external_q
         runtime_settings = settings if settings is not None else RuntimeSettings()
-        self.cell = SimCell(
-            scenario,
-            config,
-            seed=seed,
-            clock=self.clock,
-            external_robot=external,
-            realtime_priority=runtime_settings.realtime_priority,
-        )
+        self.cell: SimCell | CellProcess
+        if cell_process and robot is None:
+            if not isinstance(self.clock, WallClock):
+                raise ValueError("a simulated cell in its own process runs on the wall clock")
+            self.cell = CellProcess(
+                scenario, config, seed=seed, realtime_priority=runtime_settings.realtime_priority
+            )
+        else:
+            self.cell = SimCell(
+                scenario,
+                config,
+                seed=seed,
+                clock=self.clock,
+                external_robot=external,
+                realtime_priority=runtime_settings.realtime_priority,
+            )
         self.cell.start()
         host, port = robot if robot is not None else ("127.0.0.1", self.cell.port)
         self.client = RobotClient(host, port, control=True, clock=self.clock, reconnect=True)
@@ -292,14 +305,13 @@ class LiveRun:
             self.client.connect()
         except DeviceError:
             log.warning("controller %s:%d not reachable at start; the link retries", host, port)
-        indices = self.cell.camera.camera_indices
         # The same builder as the lock-step evaluation's (runtime.builder).
         self.fence = build_fence(
             config,
             scenario,
             mode=mode,
             robot_method=None,
-            cameras=[self.cell.world.cameras[k].model for k in indices],
+            cameras=self.cell.camera_models,
             backgrounds=data.backgrounds,
             calibrations=data.calibrations,
             client=self.client,
@@ -320,8 +332,8 @@ class LiveRun:
             self.cell.camera.on_truth = self._publish_truth
             write_camera = getattr(recorder, "write_camera", None)
             if write_camera is not None:  # the camera models go before their first frames
-                for k in self.cell.camera.camera_indices:
-                    write_camera(self.cell.world.cameras[k].model, self.clock.now())
+                for model in self.cell.camera_models:
+                    write_camera(model, self.clock.now())
         self.runtime = Runtime(self.fence, self.cell.camera, recorder=recorder, threads=threads)
         self.started_s = self.clock.now()
         self._stopped = threading.Event()

@@ -237,6 +237,11 @@ class SimCell:
             self.world.joint_source = shown
 
     @property
+    def camera_models(self) -> list[CameraModel]:
+        """The perceiving cameras' models, the primary first."""
+        return [self.world.cameras[k].model for k in self.camera.camera_indices]
+
+    @property
     def port(self) -> int:
         if self.controller is None:
             raise ValueError("no simulated controller in this cell (external robot)")
