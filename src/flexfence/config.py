@@ -364,6 +364,16 @@ class PerceptionConfig(_Frozen):
         description="Model method: mismatch below this many pixels is never flagged. chosen: "
         "10 px, below the region size filter's 12 px.",
     )
+    camera_pose_tolerance_mm: float | None = Field(
+        8.0,
+        gt=0.0,
+        lt=150.0,
+        description="A camera counts as moved (a protective stop) when the background it "
+        "sees reads more than this off its stored background, by a plane fitted to the "
+        "median difference of image tiles, in 3 of 5 frames (docs/perception.md). None: no "
+        "check. chosen: 8 mm: above the p99 of an unmoved camera of the default cell at work "
+        "(single frames of the oblique camera up to 13 mm, outvoted); no thesis figure.",
+    )
     shadow_far_m: float = Field(
         7.5,
         gt=0.0,

@@ -20,6 +20,7 @@ from flexfence.config import CellConfig
 from flexfence.frames import CameraModel
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.perception.background import Background
+from flexfence.perception.camera_pose import CameraPoseMonitor
 from flexfence.runtime.components import build_cell_perception, make_planner
 from flexfence.runtime.control_loop import RobotLink
 from flexfence.runtime.exchange import Exchange
@@ -75,6 +76,18 @@ def build_fence(
         )
     if planner is None:
         planner = make_planner(config, calibrations[0] if calibrations else None, mode, scenario)
+    tolerance_mm = config.perception.camera_pose_tolerance_mm
+    monitors = (
+        []
+        if tolerance_mm is None or own_data
+        else [
+            CameraPoseMonitor(
+                camera.camera_id, bg.distance_m, bg.unusable, tolerance_m=tolerance_mm / 1000.0
+            )
+            for camera, bg in zip(cameras, backgrounds, strict=False)
+            if bg is not None and bg.distance_m.shape == (camera.height_px, camera.width_px)
+        ]
+    )
     return Fence(
         camera=cameras[0],
         client=client,
@@ -88,4 +101,5 @@ def build_fence(
         settings=settings,
         problems=problems,
         exchange=exchange,
+        pose_monitors=monitors,
     )

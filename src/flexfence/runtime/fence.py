@@ -20,9 +20,10 @@ from typing import Any
 
 from flexfence.clock import Clock
 from flexfence.errors import DataFileError
-from flexfence.frames import CameraModel
+from flexfence.frames import CameraModel, Frame
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.perception.background import Background
+from flexfence.perception.camera_pose import CameraPoseMonitor
 from flexfence.runtime.control_loop import RobotLink
 from flexfence.runtime.exchange import Exchange
 from flexfence.runtime.settings import RuntimeSettings
@@ -138,8 +139,10 @@ class Fence:
         settings: RuntimeSettings | None = None,
         problems: dict[str, str] | None = None,
         exchange: Exchange | None = None,
+        pose_monitors: Sequence[CameraPoseMonitor] = (),
     ) -> None:
         self.camera_model = camera
+        self.pose_monitors = {m.camera_id: m for m in pose_monitors}
         self.clock = clock
         self.settings = settings if settings is not None else RuntimeSettings()
         self.exchange = exchange if exchange is not None else Exchange()
@@ -194,6 +197,20 @@ class Fence:
 
     def plan(self, packet: ResultPacket) -> LinkCommand | None:
         return self.planner.handle(packet)
+
+    def check_camera_pose(self, frame: Frame) -> None:
+        """Has a camera of this capture moved (:mod:`flexfence.perception.camera_pose`)?
+        A fault while it has. Run after the frame's command went out: a slow check that
+        is not on the reaction's path (its stop is the supervisor's, at once)."""
+        if not self.pose_monitors:
+            return
+        reasons = []
+        for f in (frame, *frame.companions):
+            monitor = self.pose_monitors.get(f.camera_id)
+            reason = None if monitor is None else monitor.check(f)
+            if reason is not None:
+                reasons.append(reason)
+        self.supervisor.set("camera-pose", "; ".join(reasons) or None, self.clock.now())
 
     # ------------------------------------------------------------------ stages on and off
 

@@ -368,6 +368,7 @@ class Lockstep:
                 for c in held:
                     loop.submit(c)
                 loop.forward()
+                self._check_pose(pending)
                 yield self._step(pending)
                 continue
             elif kind == "send":
@@ -375,9 +376,16 @@ class Lockstep:
                 for c in held:
                     loop.submit(c)
                 loop.forward()
+                self._check_pose(pending)
                 yield self._step(pending)
                 continue
             loop.forward()
+
+    def _check_pose(self, pending: _Pending) -> None:
+        """The camera-pose check after the frame's command went out, as the live run."""
+        if self.camera_running:
+            self.fence.check_camera_pose(pending.frame)
+            self.fence.link.loop.forward()  # a new fault's stop goes out now
 
     def _count_arrival(self, phase: Phase) -> None:
         if phase == "IDLE" and self._last_phase == "MOVING":

@@ -380,6 +380,8 @@ class Runtime:
             finally:
                 if self.threads == "pipeline" and reacting:
                     loop.release_polls()
+            if self.threads == "pipeline":
+                fence.check_camera_pose(frame)  # after the command: off the reaction's path
 
     def _reacting(self) -> bool:
         """Perception and planner both run: a frame will become a command."""
@@ -392,6 +394,7 @@ class Runtime:
                 break
             if self.fence.perceive(packet) is None:
                 self.fence.link.loop.release_polls()  # no command comes of this frame
+            self.fence.check_camera_pose(packet.frame)
 
     def _planner_body(self, stop: threading.Event) -> None:
         while not stop.is_set():
