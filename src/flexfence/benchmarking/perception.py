@@ -245,6 +245,32 @@ def measure_monitored_space(repeats: int = 200) -> float:
     return float(np.median(times))
 
 
+def measure_camera_pose(repeats: int = 200) -> float:
+    """Median milliseconds of one camera-pose check (:mod:`flexfence.perception.camera_pose`)
+    of the default cell's oblique camera at 176x144, on frames of its working empty cell.
+    It runs after each frame's command, so it is outside the program reaction time."""
+    from flexfence.config import CellConfig
+    from flexfence.perception.camera_pose import CameraPoseMonitor
+    from flexfence.runtime.components import acquire_background_sim, empty_cell
+    from flexfence.sim.scenario import load_builtin
+    from flexfence.sim.world import SimWorld
+
+    config = CellConfig()
+    scenario = empty_cell(load_builtin("shift"))
+    background = acquire_background_sim(scenario, config, seed=0, camera_index=1, n_frames=20)
+    monitor = CameraPoseMonitor("cam1", background.distance_m, background.unusable)
+    world = SimWorld(scenario, config, seed=1)
+    frames = [world.camera_render(1, 0.25 * i, i).frame for i in range(20)]
+    for frame in frames[:5]:  # warm-up
+        monitor.check(frame)
+    times = []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        monitor.check(frames[i % len(frames)])
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
 def run() -> dict[str, float]:
     """Median full-pipeline milliseconds per frame at 176x144 and 640x480, on one core.
 
@@ -266,6 +292,7 @@ def run() -> dict[str, float]:
             figures[f"perception_model_{width}x{height}_ms"] = stages["wall"]
         figures["perception_model_2cams_176x144_ms"] = measure_fused()
         figures["monitored_space_ms"] = measure_monitored_space()
+        figures["camera_pose_ms"] = measure_camera_pose()
         return figures
     finally:
         cv2.setNumThreads(threads)
