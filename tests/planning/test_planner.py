@@ -597,11 +597,9 @@ def test_a_point_exactly_on_a_fields_radius_is_inside_it() -> None:
     slows; a hair beyond, the next field applies (2.25 and 2.75 are exact in float32)."""
     from flexfence.planning.zones import zone_speed
 
-    fields = {"protective_m": 2.25, "warning_m": 2.75, "warning_fraction": 0.3}
-
     def field_at(r: float) -> str:
         points = np.array([[r, 0.0, 1.0]], np.float32)
-        return zone_speed(points, **fields).field
+        return zone_speed(points, protective_m=2.25, warning_m=2.75, warning_fraction=0.3).field
 
     beyond = float(np.nextafter(np.float32(2.25), np.float32(3.0)))
     assert field_at(2.25) == "protective"
