@@ -701,6 +701,14 @@ def run(
             "--record", help="Record frames, results, robot states, commands, events to MCAP."
         ),
     ] = None,
+    replay: Annotated[
+        Path | None,
+        typer.Option(
+            "--replay",
+            help="Run on this MCAP recording at its own pace instead of the simulated cell "
+            "(as cameras type 'replay'; docs/cameras.md).",
+        ),
+    ] = None,
 ) -> None:
     """Run the fence live: simulated cell, controller over TCP, camera, perception, planner."""
     import threading
@@ -728,6 +736,13 @@ def run(
     clock = WallClock()
     cfg = exchange.load_config(config, clock.now())
     run_mode = cfg.planning.mode if mode is None else mode
+    from flexfence.sensors.devices import camera_source_kind
+
+    source_kind, replay_file = camera_source_kind(cfg, replay)
+    if source_kind == "replay":
+        assert replay_file is not None
+        _run_replay(cfg, spec, replay_file, run_mode, address, data_dir, record_to, seconds, json_)
+        return
     # an option typed, else the config's sim.seed, else the scenario's own seed
     run_seed = seed if seed is not None else cfg.sim.seed if cfg.sim.seed is not None else spec.seed
     data = prepare_data_files(
@@ -777,6 +792,77 @@ def run(
         typer.echo(json.dumps(summary, sort_keys=True))
     else:
         _print_run_summary(summary)
+
+
+def _run_replay(
+    cfg: Any,
+    spec: Any,
+    path: Path,
+    mode: str,
+    robot: tuple[str, int] | None,
+    data_dir: Path,
+    record_to: Path | None,
+    seconds: float | None,
+    json_: bool,
+) -> None:
+    """``flexfence run --replay``: the fence on a recording until it ends (or ``seconds``)."""
+    from flexfence.runtime.components import perceiving_cameras
+    from flexfence.runtime.exchange import Exchange
+    from flexfence.runtime.replay_run import ReplayRun, load_replay_data_files
+    from flexfence.sensors.replay import load_replay
+
+    ids = [cfg.cameras[k].id for k in perceiving_cameras(cfg, None)]
+    data = load_replay(path, ids)
+    exchange = Exchange()
+    backgrounds, calibrations, notes = load_replay_data_files(exchange, data, data_dir, 0.0)
+    for note in [*data.notes, *notes]:
+        typer.echo(note, err=True)
+    recorder = None
+    if record_to is not None:
+        from flexfence.sensors.mcap_recording import McapRecorder
+
+        recorder = McapRecorder(record_to).open()
+    run = ReplayRun(
+        cfg,
+        spec,
+        data=data,
+        backgrounds=backgrounds,
+        calibrations=calibrations,
+        mode=mode,
+        robot=robot,
+        exchange=exchange,
+        recorder=recorder,
+    )
+    try:
+        run.start()
+        run.finished.wait(seconds)
+    except KeyboardInterrupt:
+        typer.echo("\nCtrl-C: stopping the robot, then everything else", err=True)
+    finally:
+        run.stop()
+    summary = run.summary()
+    if record_to is not None:
+        summary["record"] = str(record_to)
+        typer.echo(f"recorded to {record_to}", err=True)
+    if json_:
+        typer.echo(json.dumps(summary, sort_keys=True))
+        return
+    same = summary["compared_with_recording"]
+    typer.echo(
+        f"{summary['frames']} of {summary['frames_recorded']} recorded frames replayed "
+        f"({summary['fps']:.1f} fps), mode {summary['mode']}, robot {summary['robot']}"
+    )
+    typer.echo(f"protective stops sent: {summary['protective_stops']}; faults: {summary['faults']}")
+    for key, count in sorted(summary["fault_kinds"].items()):
+        typer.echo(f"  {key}: {count}")
+    typer.echo(
+        f"perception results equal to the recording's: {same['results_identical']} of "
+        f"{same['results_compared']} compared ({same['results_recorded']} recorded)"
+    )
+    typer.echo(
+        f"commands equal to the recording's: {same['commands_identical']} of "
+        f"{same['commands_compared']} compared ({same['commands_recorded']} recorded)"
+    )
 
 
 def _relative_to_empty(summary: dict[str, Any], cfg: Any, spec: Any, seed: int) -> float | None:

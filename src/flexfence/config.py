@@ -151,10 +151,21 @@ class CameraConfig(_Frozen):
     id: str = Field(
         "cam0", min_length=1, description="Camera id, stored in data files. chosen: a name."
     )
-    type: Literal["simulated", "replay"] = Field(
+    type: Literal["simulated", "replay", "realsense", "ifm", "orbbec"] = Field(
         "simulated",
-        description="Source type (registry key in flexfence.sensors). chosen: the simulated "
-        "cell by default.",
+        description="Source type (docs/cameras.md): simulated (the simulated cell), replay (an "
+        "MCAP recording, replay_file), or a device of an optional extra: realsense, ifm, "
+        "orbbec (pip install flexfence[realsense] etc.). chosen: the simulated cell by default.",
+    )
+    replay_file: Path | None = Field(
+        None,
+        description="The MCAP recording a camera of type replay plays (flexfence run --replay "
+        "overrides it). chosen: none; needed with type replay.",
+    )
+    serial: str | None = Field(
+        None,
+        description="Serial number of the device a camera of a device type opens (ifm: its IP "
+        "address). chosen: none, the first device found.",
     )
     width_px: int = Field(176, gt=0, description="Pixel columns (Thesis fig. 12: 176 x 144).")
     height_px: int = Field(144, gt=0, description="Pixel rows (Thesis fig. 12: 176 x 144).")

@@ -1,0 +1,317 @@
+"""``flexfence run --replay``: the live fence on a recording, at the recording's pace.
+
+:class:`ReplayRun` builds the same fence as the live run (:func:`build_fence`) for the
+recording's cameras and runs it on the threaded runtime with a
+:class:`~flexfence.sensors.replay.ReplayCamera` as its camera. The robot is the
+recording's (:class:`~flexfence.sensors.replay.RecordedRobot`: its states, the commands
+going nowhere) unless a controller is given, which then is the live link as in
+``flexfence run --robot``. Every stage reads a :class:`~flexfence.sensors.replay.ReplayClock`
+on the recording's time base, so frame ages, robot-state times and the planner's time
+compare as when the recording was made.
+
+The background and calibration of each camera are loaded from the data directory; a
+missing one is the fence's data-file fault (the robot stays stopped with the reason),
+never an acquisition in a simulated cell. :meth:`ReplayRun.summary` compares what the
+replay's perception and planner produced with what the recording holds.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path
+from typing import Any, Literal
+
+from flexfence.config import CellConfig
+from flexfence.errors import DataFileError, DeviceError
+from flexfence.geometry.calibration_file import CalibrationRecord
+from flexfence.perception.background import Background
+from flexfence.robot import kinematics
+from flexfence.robot.client import RobotClient
+from flexfence.runtime.builder import build_fence
+from flexfence.runtime.exchange import Entry, Exchange
+from flexfence.runtime.settings import RuntimeSettings
+from flexfence.runtime.threaded import SHUTDOWN, RecorderLike, Runtime
+from flexfence.sensors.replay import (
+    RecordedRobot,
+    ReplayCamera,
+    ReplayClock,
+    ReplayData,
+    same_value,
+)
+from flexfence.sim.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+LEAD_S = 0.2
+"""The replay clock starts this long before the recording's first item, s: time for the
+link to start before the first recorded robot state falls due."""
+
+UNCOMPARED_FIELDS = frozenset({"timings_ms"})
+"""Result fields that measure this machine, not the data: left out of the comparison."""
+
+
+def load_replay_data_files(
+    exchange: Exchange, data: ReplayData, data_dir: Path, now_s: float
+) -> tuple[list[Background | None], list[CalibrationRecord | None], list[str]]:
+    """Each replayed camera's background and calibration from ``data_dir`` (None where a
+    file is missing or refused) and notes saying what happened."""
+    backgrounds: list[Background | None] = []
+    calibrations: list[CalibrationRecord | None] = []
+    notes: list[str] = []
+    for camera in data.cameras:
+        cid = camera.camera_id
+        bg_path = data_dir / f"background-{cid}.npz"
+        cal_path = data_dir / f"calibration-{cid}.json"
+        background: Background | None = None
+        calibration: CalibrationRecord | None = None
+        if bg_path.exists():
+            try:
+                background = exchange.load_background(bg_path, camera, now_s)
+                notes.append(f"background loaded from {bg_path}")
+            except DataFileError as exc:
+                notes.append(f"background file refused: {exc}")
+        else:
+            notes.append(
+                f"no background of {cid} in {data_dir} ({bg_path.name}): the fence stays "
+                "stopped; a recording's cell is never simulated"
+            )
+        if cal_path.exists():
+            try:
+                calibration = exchange.load_calibration(cal_path, camera, now_s)
+                notes.append(f"calibration loaded from {cal_path}")
+            except DataFileError as exc:
+                notes.append(f"calibration file refused: {exc}")
+        else:
+            notes.append(f"no calibration of {cid} in {data_dir} ({cal_path.name})")
+        backgrounds.append(background)
+        calibrations.append(calibration)
+    return backgrounds, calibrations, notes
+
+
+class ReplayRun:
+    """The fence on a recording (module docstring).
+
+    Parameters
+    ----------
+    config: the cell (its cameras' ids choose the recording's cameras; latency and
+        robot cycle as when recording).
+    scenario: the work routine the planner drives (the recorded run's).
+    data: the recording (:func:`~flexfence.sensors.replay.load_replay`).
+    backgrounds, calibrations: one per replayed camera (:func:`load_replay_data_files`).
+    mode: planner mode.
+    robot: ``(host, port)`` of a controller; None plays the recording's robot.
+    """
+
+    def __init__(
+        self,
+        config: CellConfig,
+        scenario: Scenario | None,
+        *,
+        data: ReplayData,
+        backgrounds: list[Background | None],
+        calibrations: list[CalibrationRecord | None],
+        mode: str,
+        robot: tuple[str, int] | None = None,
+        exchange: Exchange | None = None,
+        settings: RuntimeSettings | None = None,
+        recorder: RecorderLike | None = None,
+        threads: Literal["pipeline", "stages"] = "pipeline",
+    ) -> None:
+        from flexfence.runtime.run import warm_up
+
+        self.config = config
+        self.data = data
+        self.mode = mode
+        self.exchange = exchange if exchange is not None else Exchange()
+        self.clock = ReplayClock(data.start_s - LEAD_S)
+        latency_s = config.cameras[0].latency_s
+        self.camera = ReplayCamera(data, self.clock, latency_s=latency_s)
+        self.recorded_robot: RecordedRobot | None = None
+        self.client: RobotClient | RecordedRobot
+        if robot is None:
+            self.recorded_robot = RecordedRobot(data.robot_states, self.clock)
+            self.client = self.recorded_robot
+        else:
+            host, port = robot
+            self.client = RobotClient(host, port, control=True, clock=self.clock, reconnect=True)
+            try:
+                self.client.connect()
+            except DeviceError:
+                log.warning("controller %s:%d not reachable at start; the link retries", host, port)
+        self.fence = build_fence(
+            config,
+            scenario,
+            mode=mode,
+            robot_method=None,
+            cameras=data.cameras,
+            backgrounds=backgrounds,
+            calibrations=calibrations,
+            client=self.client,
+            clock=self.clock,
+            frame_period_s=self.camera.period_s,
+            settings=settings,
+            exchange=self.exchange,
+        )
+        perception = None if self.fence.perception is None else self.fence.perception.perception
+        primary = getattr(perception, "primary", perception)
+        warm = [b for b in backgrounds if b is not None]
+        if warm:
+            arm = getattr(primary, "arm", None) or kinematics.default_arm()
+            warm_up(perception, self.fence.planner_impl, warm, arm)
+        self.results: list[Any] = []
+        self.commands: list[Any] = []
+        self.exchange.subscribe("result", self._keep_result)
+        self.exchange.subscribe("command", self._keep_command)
+        if recorder is not None:
+            write_camera = getattr(recorder, "write_camera", None)
+            if write_camera is not None:
+                for camera in data.cameras:
+                    write_camera(camera, max(0.0, data.start_s))
+        self.runtime = Runtime(self.fence, self.camera, recorder=recorder, threads=threads)
+        self._stopped = threading.Event()
+        self._stops_before_shutdown: int | None = None
+
+    def _keep_result(self, entry: Entry[Any]) -> None:
+        self.results.append(entry.value.result)
+
+    def _keep_command(self, entry: Entry[Any]) -> None:
+        self.commands.append(entry.value)
+
+    @property
+    def finished(self) -> threading.Event:
+        """Set once the last frame of the recording was played."""
+        return self.camera.finished
+
+    def start(self) -> None:
+        self.clock.start_at(self.data.start_s - LEAD_S)
+        self.fence.started_s = self.clock.now()
+        self.runtime.start()
+
+    def stop(self) -> None:
+        """Robot first (a stop), then the stages and the link."""
+        if self._stopped.is_set():
+            return
+        self._stopped.set()
+        self._stops_before_shutdown = self.fence.link.loop.stops_sent
+        self.runtime.stop()
+        self.client.close()
+
+    # ------------------------------------------------------------------ figures
+
+    def comparison(self) -> dict[str, int]:
+        """How many of the replay's perception results and commands equal the recording's.
+
+        Results are matched by camera and capture time and compared field by field, bit
+        for bit, but for :data:`UNCOMPARED_FIELDS`; a fused result by its fused fields too.
+        Commands are matched by the capture time of the frame they answer (the recording
+        holds one command per primary result, in order) and compared in goal, speed,
+        mode and stop; ``reasons_identical`` counts those whose reason text is equal too
+        (a held speed's reason says how long it is still held: a clock reading).
+        """
+        from flexfence.sensors.mcap_recording import decode_value, encode_value
+
+        recorded = {(str(r.get("camera_id")), float(r["timestamp"])): r for r in self.data.results}
+        fused = {float(r["timestamp"]): r for r in self.data.fused}
+        compared = identical = 0
+        replay_times: list[float] = []
+        for result in list(self.results):
+            per_camera = getattr(result, "results", None)
+            ones = per_camera if isinstance(per_camera, tuple) else (result,)
+            replay_times.append(float(result.timestamp))
+            for one in ones:
+                key = (str(one.camera_id), float(one.timestamp))
+                if key not in recorded:
+                    continue
+                compared += 1
+                identical += _same_result(decode_value(encode_value(one)), recorded[key])
+            if isinstance(per_camera, tuple) and float(result.timestamp) in fused:
+                compared += 1
+                theirs = dict(fused[float(result.timestamp)])
+                theirs.pop("camera_ids", None)  # the recorder's list of the fused cameras
+                mine = {
+                    f: decode_value(encode_value(getattr(result, f)))
+                    for f in theirs
+                    if hasattr(result, f)
+                }
+                identical += _same_result(mine, theirs)
+        primary = self.data.cameras[0].camera_id
+        primary_times = (
+            [float(r["timestamp"]) for r in self.data.fused]
+            if self.data.fused
+            else [
+                float(r["timestamp"])
+                for r in self.data.results
+                if str(r.get("camera_id")) == primary
+            ]
+        )
+        recorded_commands = {
+            t: c for t, (_, c) in zip(primary_times, self.data.commands, strict=False)
+        }
+        commands = same = reasons = 0
+        for link_command in list(self.commands):
+            times = link_command.times
+            if times is None or times.capture_s not in recorded_commands:
+                continue
+            mine_c, theirs_c = link_command.command, recorded_commands[times.capture_s]
+            commands += 1
+            if (
+                mine_c.stop == theirs_c.stop
+                and mine_c.mode == theirs_c.mode
+                and mine_c.speed_fraction == theirs_c.speed_fraction
+                and same_value(mine_c.goal, theirs_c.goal)
+            ):
+                same += 1
+                reasons += mine_c.reason == theirs_c.reason
+        return {
+            "results_recorded": len(self.data.results) + len(self.data.fused),
+            "results_compared": compared,
+            "results_identical": identical,
+            "commands_recorded": len(self.data.commands),
+            "commands_compared": commands,
+            "commands_identical": same,
+            "reasons_identical": reasons,
+        }
+
+    def summary(self) -> dict[str, Any]:
+        """The figures of the replay (``flexfence run --replay --json``)."""
+        timing = self.fence.timing.summary()
+        reasons: dict[str, int] = {}
+        for event in self.fence.supervisor.history:
+            if event.raised and event.key != SHUTDOWN:
+                reasons[event.key] = reasons.get(event.key, 0) + 1
+        out: dict[str, Any] = {
+            "replay": self.data.source,
+            "mode": self.mode,
+            "cameras": [c.camera_id for c in self.data.cameras],
+            "frames_recorded": len(self.data.captures),
+            "frames": self.fence.camera.frames,
+            "frames_skipped_by_camera": self.camera.skipped,
+            "frames_skipped_by_perception": self.runtime.frames_skipped,
+            "finished": self.finished.is_set(),
+            "protective_stops": (
+                self.fence.link.loop.stops_sent
+                if self._stops_before_shutdown is None
+                else self._stops_before_shutdown
+            ),
+            "faults": sum(reasons.values()),
+            "fault_kinds": reasons,
+            "stop_reason_at_end": self.fence.supervisor.stop_reason(),
+            "fps": timing["fps"],
+            "stage_ms": timing["stage_ms"],
+            "command_ms": timing["command_ms"],
+            "compared_with_recording": self.comparison(),
+        }
+        if self.recorded_robot is not None:
+            sent = self.recorded_robot.sent
+            out["robot"] = "recorded"
+            out["moves_sent"] = sum(1 for s in sent if s.kind == "move")
+            out["stops_sent"] = sum(1 for s in sent if s.kind == "stop")
+        else:
+            out["robot"] = "controller"
+        return out
+
+
+def _same_result(mine: dict[str, Any], recorded: dict[str, Any]) -> bool:
+    keys = (set(mine) | set(recorded)) - UNCOMPARED_FIELDS
+    return all(k in mine and k in recorded and same_value(mine[k], recorded[k]) for k in keys)
