@@ -19,11 +19,16 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
+from flexfence.clock import WallClock
 from flexfence.config import CellConfig
-from flexfence.errors import DataFileError, DeviceError
+from flexfence.errors import ConfigError, DataFileError, DeviceError
+from flexfence.frames import CameraModel
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.perception.background import Background
 from flexfence.robot import kinematics
@@ -32,6 +37,7 @@ from flexfence.runtime.builder import build_fence
 from flexfence.runtime.exchange import Entry, Exchange
 from flexfence.runtime.settings import RuntimeSettings
 from flexfence.runtime.threaded import SHUTDOWN, RecorderLike, Runtime
+from flexfence.sensors.base import FrameSource
 from flexfence.sensors.replay import (
     RecordedRobot,
     ReplayCamera,
@@ -51,15 +57,43 @@ UNCOMPARED_FIELDS = frozenset({"timings_ms"})
 """Result fields that measure this machine, not the data: left out of the comparison."""
 
 
-def load_replay_data_files(
-    exchange: Exchange, data: ReplayData, data_dir: Path, now_s: float
+def check_cameras_match(config: CellConfig, cameras: Sequence[CameraModel]) -> list[str]:
+    """Refuse (:class:`ConfigError`) cameras whose resolution differs from the cell
+    config's of the same id -- perception is built from the config's camera model -- and
+    note intrinsics that differ (the config's are used)."""
+    from flexfence.sim.camera import camera_model_from_config
+
+    notes: list[str] = []
+    by_id = {c.id: (k, c) for k, c in enumerate(config.cameras)}
+    for camera in cameras:
+        k, configured = by_id[camera.camera_id]
+        model = camera_model_from_config(configured)
+        if model.shape != camera.shape:
+            raise ConfigError(
+                f"cameras[{k}] ({camera.camera_id}): the source's images are "
+                f"{camera.width_px}x{camera.height_px}, the config's width_px x height_px "
+                f"{model.width_px}x{model.height_px}; set them to the camera's"
+            )
+        own = (camera.fx, camera.fy, camera.cx, camera.cy)
+        if not np.allclose(own, (model.fx, model.fy, model.cx, model.cy), atol=1e-6):
+            notes.append(
+                f"cameras[{k}] ({camera.camera_id}): the source's intrinsics "
+                f"{tuple(round(v, 3) for v in own)} differ from the config's; perception uses "
+                "the config's: set cameras intrinsics = [fx, fy, cx, cy] to the camera's"
+            )
+    return notes
+
+
+def load_data_files(
+    exchange: Exchange, cameras: Sequence[CameraModel], data_dir: Path, now_s: float
 ) -> tuple[list[Background | None], list[CalibrationRecord | None], list[str]]:
-    """Each replayed camera's background and calibration from ``data_dir`` (None where a
-    file is missing or refused) and notes saying what happened."""
+    """Each camera's background and calibration from ``data_dir`` (None where a file is
+    missing or refused) and notes saying what happened. Nothing is acquired: a recording's
+    or a device's cell is never simulated, and a missing file keeps the robot stopped."""
     backgrounds: list[Background | None] = []
     calibrations: list[CalibrationRecord | None] = []
     notes: list[str] = []
-    for camera in data.cameras:
+    for camera in cameras:
         cid = camera.camera_id
         bg_path = data_dir / f"background-{cid}.npz"
         cal_path = data_dir / f"calibration-{cid}.json"
@@ -74,7 +108,7 @@ def load_replay_data_files(
         else:
             notes.append(
                 f"no background of {cid} in {data_dir} ({bg_path.name}): the fence stays "
-                "stopped; a recording's cell is never simulated"
+                "stopped (docs/cameras.md: a background of a real cell)"
             )
         if cal_path.exists():
             try:
@@ -184,9 +218,12 @@ class ReplayRun:
         return self.camera.finished
 
     def start(self) -> None:
+        """Start the clock on the recording's time base, then the runtime (the link first;
+        a recording without robot states has none to wait for: its frames start at once)."""
         self.clock.start_at(self.data.start_s - LEAD_S)
         self.fence.started_s = self.clock.now()
-        self.runtime.start()
+        no_states = self.recorded_robot is not None and not self.data.robot_states
+        self.runtime.start(first_state_timeout_s=0.0 if no_states else 2.0)
 
     def stop(self) -> None:
         """Robot first (a stop), then the stages and the link."""
@@ -315,3 +352,90 @@ class ReplayRun:
 def _same_result(mine: dict[str, Any], recorded: dict[str, Any]) -> bool:
     keys = (set(mine) | set(recorded)) - UNCOMPARED_FIELDS
     return all(k in mine and k in recorded and same_value(mine[k], recorded[k]) for k in keys)
+
+
+class DeviceRun:
+    """The fence on a real depth camera and a real controller (docs/cameras.md).
+
+    ``source``: a connected device source (:func:`~flexfence.sensors.devices.open_device`);
+    its camera model must match the config's (:func:`check_cameras_match`). The data files
+    come from :func:`load_data_files`. Frames and robot states are stamped on the same
+    monotonic wall clock.
+    """
+
+    def __init__(
+        self,
+        config: CellConfig,
+        scenario: Scenario | None,
+        *,
+        source: FrameSource,
+        backgrounds: list[Background | None],
+        calibrations: list[CalibrationRecord | None],
+        mode: str,
+        robot: tuple[str, int],
+        exchange: Exchange | None = None,
+        recorder: RecorderLike | None = None,
+    ) -> None:
+        self.mode = mode
+        self.clock = WallClock()
+        self.exchange = exchange if exchange is not None else Exchange()
+        host, port = robot
+        self.client = RobotClient(host, port, control=True, clock=self.clock, reconnect=True)
+        try:
+            self.client.connect()
+        except DeviceError:
+            log.warning("controller %s:%d not reachable at start; the link retries", host, port)
+        self.source = source
+        self.fence = build_fence(
+            config,
+            scenario,
+            mode=mode,
+            robot_method=None,
+            cameras=[source.camera],
+            backgrounds=backgrounds,
+            calibrations=calibrations,
+            client=self.client,
+            clock=self.clock,
+            frame_period_s=1.0 / config.cameras[0].frame_rate_hz,
+            exchange=self.exchange,
+        )
+        if recorder is not None:
+            write_camera = getattr(recorder, "write_camera", None)
+            if write_camera is not None:
+                write_camera(source.camera, self.clock.now())
+        self.runtime = Runtime(self.fence, source, recorder=recorder)
+        self._stopped = threading.Event()
+
+    def start(self) -> None:
+        self.fence.started_s = self.clock.now()
+        self.runtime.start()
+
+    def stop(self) -> None:
+        if self._stopped.is_set():
+            return
+        self._stopped.set()
+        self.runtime.stop()
+        self.client.close()
+        self.source.disconnect()
+
+    def summary(self) -> dict[str, Any]:
+        """The figures of the run."""
+        reasons: dict[str, int] = {}
+        for event in self.fence.supervisor.history:
+            if event.raised and event.key != SHUTDOWN:
+                reasons[event.key] = reasons.get(event.key, 0) + 1
+        timing = self.fence.timing.summary()
+        return {
+            "mode": self.mode,
+            "camera": self.source.camera.camera_id,
+            "serial": getattr(self.source, "serial", ""),
+            "frames": self.fence.camera.frames,
+            "frames_skipped_by_perception": self.runtime.frames_skipped,
+            "protective_stops": self.fence.link.loop.stops_sent,
+            "faults": sum(reasons.values()),
+            "fault_kinds": reasons,
+            "stop_reason_at_end": self.fence.supervisor.stop_reason(),
+            "fps": timing["fps"],
+            "stage_ms": timing["stage_ms"],
+            "reaction_ms": timing["reaction_ms"],
+        }

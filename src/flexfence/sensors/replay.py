@@ -462,12 +462,14 @@ class RecordedRobot:
         self.clock = clock
         self.max_wait_s = max_wait_s
         self._index = 0
+        self._up = True
         self._lock = threading.Lock()
         self.sent: list[SentCommand] = []
 
     @property
     def is_connected(self) -> bool:
-        return self._index < len(self._states)
+        """Up until a read found no state due (no connection to lose before that)."""
+        return self._up
 
     @property
     def last_error_code(self) -> p.ErrorCode | None:
@@ -476,8 +478,9 @@ class RecordedRobot:
     def read_state(self) -> ControllerState:
         with self._lock:
             if self._index >= len(self._states):
+                self._up = False
                 raise DeviceError(
-                    "replay: no robot state in the recording"
+                    "replay: no robot state in the recording (give --robot HOST:PORT)"
                     if not self._states
                     else "replay: the recording's robot states have ended"
                 )
@@ -485,9 +488,11 @@ class RecordedRobot:
             wait = state.t_s - self.clock.now()
             if wait > self.max_wait_s:
                 self.clock.sleep(self.max_wait_s)
+                self._up = False
                 raise DeviceError(f"replay: no robot state recorded for {wait:.2f} s")
             self.clock.sleep(wait)
             self._index += 1
+            self._up = True
             return _controller_state(state)
 
     def move(
