@@ -16,12 +16,23 @@ $(BIN)/flexfence: pyproject.toml
 
 setup: $(BIN)/flexfence
 
+# The tests' extras: the realsense SDK (its test pushes frames through the real library)
+# and the distribution's libusb its wheel loads, installed as root where it is missing.
+$(VENV)/.test-extras: $(BIN)/flexfence
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+			apt-get update -qq && apt-get install -y -qq libusb-1.0-0; \
+		else echo "libusb-1.0-0 is missing: the RealSense tests skip (apt-get install libusb-1.0-0 as root)"; fi; \
+	fi
+	$(BIN)/python -m pip install --quiet -e '.[dev,realsense]'
+	touch $@
+
 ## Run the fence live on the simulated cell until Ctrl-C (SECONDS=30: a bounded run).
 run: setup
 	$(BIN)/flexfence run --scenario $(SCENARIO) $(if $(MODE),--mode $(MODE)) $(if $(SECONDS),--seconds $(SECONDS))
 
 ## Lint, type-check and run every test.
-test: setup
+test: setup $(VENV)/.test-extras
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy

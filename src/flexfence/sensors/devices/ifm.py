@@ -172,5 +172,10 @@ class IfmSource(FrameSource):
 
 
 def open_source(camera: CameraConfig) -> IfmSource:
-    """The source of an ``ifm`` camera of the cell config (``serial``: its IP address)."""
+    """The source of an ``ifm`` camera of the cell config. ``serial``: ``"IP"`` for an O3D,
+    ``"IP/PORT"`` for an O3R head (``192.168.0.69/port2``); unset, an O3D at ifm3d's
+    default address."""
+    if camera.serial is not None and "/" in camera.serial:
+        address, port = camera.serial.split("/", 1)
+        return IfmSource(camera.id, address=address or None, port=port)
     return IfmSource(camera.id, address=camera.serial)
