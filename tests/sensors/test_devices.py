@@ -147,3 +147,12 @@ def test_flexfence_run_on_a_device_without_its_sdk_exits_2(tmp_path: Path) -> No
     )
     assert out.returncode == 2
     assert "pip install 'flexfence[orbbec]'" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_orbbec_without_a_device_says_so() -> None:
+    pytest.importorskip("pyorbbecsdk", reason="the orbbec extra is not installed")
+    from flexfence.sensors.devices.orbbec import OrbbecSource
+
+    source = OrbbecSource("cam0", width_px=640, height_px=480, frame_rate_hz=30.0)
+    with pytest.raises(DeviceError, match="no Orbbec device connected"):
+        source.connect()

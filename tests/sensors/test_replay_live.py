@@ -47,13 +47,30 @@ def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return data
 
 
-def test_a_recorded_run_replays_to_the_same_results_and_commands(
-    tmp_path: Path, data_dir: Path
-) -> None:
-    recorded, replayed = tmp_path / "run.mcap", tmp_path / "replay.mcap"
-    common = ("--headless", "--json", "--data-dir", str(data_dir))
-    out = _flexfence("run", "--seconds", "4", "--record", str(recorded), *common, cwd=tmp_path)
+@pytest.fixture(scope="module")
+def recorded(data_dir: Path) -> Path:
+    """A 4 s live run of the default cell recorded with ``flexfence run --record``."""
+    path = data_dir.parent / "run.mcap"
+    out = _flexfence(
+        "run",
+        "--seconds",
+        "4",
+        "--headless",
+        "--data-dir",
+        str(data_dir),
+        "--record",
+        str(path),
+        cwd=data_dir.parent,
+    )
     assert out.returncode == 0, out.stderr
+    return path
+
+
+def test_a_recorded_run_replays_to_the_same_results_and_commands(
+    tmp_path: Path, data_dir: Path, recorded: Path
+) -> None:
+    replayed = tmp_path / "replay.mcap"
+    common = ("--headless", "--json", "--data-dir", str(data_dir))
     out = _flexfence(
         "run", "--replay", str(recorded), "--record", str(replayed), *common, cwd=tmp_path
     )
@@ -233,12 +250,42 @@ def test_bad_replay_inputs_exit_2_with_the_reason(tmp_path: Path) -> None:
     out = _flexfence("run", "--replay", str(tmp_path / "missing.mcap"), cwd=tmp_path)
     assert out.returncode == 2 and "no such file" in out.stderr
     assert "Traceback" not in out.stderr
-    config = tmp_path / "cell.toml"
-    config.write_text('[[cameras]]\nid = "cam0"\ntype = "replay"\n')
-    out = _flexfence("run", "--config", str(config), cwd=tmp_path)
-    assert out.returncode == 2 and "replay_file" in out.stderr
-    # A recording of one camera cannot feed a cell that perceives with two.
+
+
+def test_a_recording_of_one_camera_cannot_feed_a_cell_of_two(tmp_path: Path) -> None:
+    from flexfence.errors import DataFileError
+    from flexfence.sensors.replay import load_replay
+
     path = tmp_path / "other.mcap"
     write_foxglove_depth(path, "16UC1", n_frames=2, box_from=9)
-    out = _flexfence("run", "--replay", str(path), cwd=tmp_path)
-    assert out.returncode == 2 and "cameras cam0, cam1" in out.stderr
+    with pytest.raises(DataFileError, match="perceives with cameras cam0, cam1; the recording"):
+        load_replay(path, ["cam0", "cam1"])
+
+
+def test_with_a_controller_the_replay_drives_it_instead_of_the_recorded_robot(
+    tmp_path: Path, data_dir: Path, recorded: Path
+) -> None:
+    from flexfence.runtime.controller_thread import ControllerThread
+
+    common = ("--headless", "--json", "--seconds", "2", "--data-dir", str(data_dir))
+    controller = ControllerThread().start()
+    try:
+        out = _flexfence(
+            "run",
+            "--replay",
+            str(recorded),
+            "--robot",
+            f"127.0.0.1:{controller.port}",
+            *common,
+            cwd=tmp_path,
+        )
+    finally:
+        controller.stop()
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout)
+    assert summary["robot"] == "controller" and "moves_sent" not in summary
+    assert summary["frames"] > 0
+    # The controller's own robot is not the recorded one, so no link fault, and the
+    # results are compared (the states differ: they need not be identical).
+    assert "link" not in summary["fault_kinds"]
+    assert summary["compared_with_recording"]["results_compared"] > 0

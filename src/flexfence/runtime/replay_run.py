@@ -53,6 +53,12 @@ LEAD_S = 0.2
 """The replay clock starts this long before the recording's first item, s: time for the
 link to start before the first recorded robot state falls due."""
 
+RECORDED_POLL_S = 0.005
+"""The link's poll period on the recorded robot, s. Each read waits for the next recorded
+state's time, so the link keeps the recording's pace; polling faster than the recording's
+20 ms lets it catch up after states that came closer together (the live loop reads again
+early after a late read), instead of falling behind by one state each time."""
+
 UNCOMPARED_FIELDS = frozenset({"timings_ms"})
 """Result fields that measure this machine, not the data: left out of the comparison."""
 
@@ -187,6 +193,10 @@ class ReplayRun:
             settings=settings,
             exchange=self.exchange,
         )
+        if self.recorded_robot is not None:
+            # Only the polling: the planner, the stop timing and the robot-state history
+            # keep the config's cycle (RECORDED_POLL_S).
+            self.fence.link.loop.period_s = RECORDED_POLL_S
         perception = None if self.fence.perception is None else self.fence.perception.perception
         primary = getattr(perception, "primary", perception)
         warm = [b for b in backgrounds if b is not None]
