@@ -289,3 +289,32 @@ def test_with_a_controller_the_replay_drives_it_instead_of_the_recorded_robot(
     # results are compared (the states differ: they need not be identical).
     assert "link" not in summary["fault_kinds"]
     assert summary["compared_with_recording"]["results_compared"] > 0
+
+
+def test_an_unreachable_controller_is_a_link_fault_not_a_crash(
+    tmp_path: Path, data_dir: Path, recorded: Path
+) -> None:
+    import socket
+
+    with socket.socket() as probe:  # a port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    out = _flexfence(
+        "run",
+        "--replay",
+        str(recorded),
+        "--robot",
+        f"127.0.0.1:{port}",
+        "--seconds",
+        "1",
+        "--headless",
+        "--json",
+        "--data-dir",
+        str(data_dir),
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "AttributeError" not in out.stderr
+    summary = json.loads(out.stdout)
+    assert summary["fault_kinds"].get("link") == 1
+    assert summary["stop_reason_at_end"] is not None

@@ -174,8 +174,11 @@ class Fence:
 
     def _on_event(self, event: FaultEvent) -> None:
         self.exchange.publish("event", event, event.t_s)
-        if event.raised:
-            self.link.stop_now(self.supervisor.stop_reason() or event.reason)
+        # A fault raised while the link itself is being built (a controller not reachable
+        # at start) finds no link yet: its first cycle sends the stop (_watch).
+        link: RobotLinkStage | None = getattr(self, "link", None)
+        if event.raised and link is not None:
+            link.stop_now(self.supervisor.stop_reason() or event.reason)
 
     def _watch(self, now_s: float) -> None:
         if self.watch_frames:
