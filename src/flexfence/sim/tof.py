@@ -78,8 +78,10 @@ class ToFSensorModel:
         """
         illumination = self.illumination[window]
         with np.errstate(divide="ignore", invalid="ignore"):
-            a = self.noise.amplitude_gain * reflectivity * cos_incidence * illumination
-            a = a / np.square(distance_m)
+            # One expression: its type does not depend on what the stubs infer for a part.
+            a = (self.noise.amplitude_gain * reflectivity * cos_incidence * illumination) / (
+                np.square(distance_m)
+            )
         return np.nan_to_num(a, nan=0.0, posinf=0.0).astype(np.float32)
 
     def mix_flying_pixels(self, distance_m: F32, amplitude: F32, coverage: F32) -> tuple[F32, F32]:
