@@ -739,12 +739,23 @@ def run(
     from flexfence.sensors.devices import camera_source_kind
 
     source_kind, replay_file = camera_source_kind(cfg, replay)
-    if source_kind == "replay":
-        assert replay_file is not None
-        _run_replay(cfg, spec, replay_file, run_mode, address, data_dir, record_to, seconds, json_)
-        return
-    if source_kind != "simulated":
-        _run_device(cfg, spec, run_mode, address, data_dir, record_to, seconds, json_)
+    if source_kind != "simulated":  # a recording or a real camera (docs/cameras.md)
+        from flexfence.runtime.source_command import run_on_source
+
+        run_on_source(
+            cfg,
+            spec,
+            source_kind,
+            replay_file,
+            run_mode,
+            address,
+            data_dir,
+            record_to,
+            seconds,
+            json_=json_,
+            echo=lambda text: typer.echo(text, err=True),
+            out=typer.echo,
+        )
         return
     # an option typed, else the config's sim.seed, else the scenario's own seed
     run_seed = seed if seed is not None else cfg.sim.seed if cfg.sim.seed is not None else spec.seed
@@ -795,142 +806,6 @@ def run(
         typer.echo(json.dumps(summary, sort_keys=True))
     else:
         _print_run_summary(summary)
-
-
-def _run_replay(
-    cfg: Any,
-    spec: Any,
-    path: Path,
-    mode: str,
-    robot: tuple[str, int] | None,
-    data_dir: Path,
-    record_to: Path | None,
-    seconds: float | None,
-    json_: bool,
-) -> None:
-    """``flexfence run --replay``: the fence on a recording until it ends (or ``seconds``)."""
-    from flexfence.runtime.components import perceiving_cameras
-    from flexfence.runtime.exchange import Exchange
-    from flexfence.runtime.replay_run import ReplayRun, check_cameras_match, load_data_files
-    from flexfence.sensors.replay import load_replay
-
-    ids = [cfg.cameras[k].id for k in perceiving_cameras(cfg, None)]
-    data = load_replay(path, ids)
-    notes = check_cameras_match(cfg, data.cameras)
-    exchange = Exchange()
-    backgrounds, calibrations, found = load_data_files(exchange, data.cameras, data_dir, 0.0)
-    for note in [*data.notes, *notes, *found]:
-        typer.echo(note, err=True)
-    recorder = None
-    if record_to is not None:
-        from flexfence.sensors.mcap_recording import McapRecorder
-
-        recorder = McapRecorder(record_to).open()
-    run = ReplayRun(
-        cfg,
-        spec,
-        data=data,
-        backgrounds=backgrounds,
-        calibrations=calibrations,
-        mode=mode,
-        robot=robot,
-        exchange=exchange,
-        recorder=recorder,
-    )
-    try:
-        run.start()
-        run.finished.wait(seconds)
-    except KeyboardInterrupt:
-        typer.echo("\nCtrl-C: stopping the robot, then everything else", err=True)
-    finally:
-        run.stop()
-    summary = run.summary()
-    if record_to is not None:
-        summary["record"] = str(record_to)
-        typer.echo(f"recorded to {record_to}", err=True)
-    if json_:
-        typer.echo(json.dumps(summary, sort_keys=True))
-        return
-    same = summary["compared_with_recording"]
-    typer.echo(
-        f"{summary['frames']} of {summary['frames_recorded']} recorded frames replayed "
-        f"({summary['fps']:.1f} fps), mode {summary['mode']}, robot {summary['robot']}"
-    )
-    typer.echo(f"protective stops sent: {summary['protective_stops']}; faults: {summary['faults']}")
-    for key, count in sorted(summary["fault_kinds"].items()):
-        typer.echo(f"  {key}: {count}")
-    typer.echo(
-        f"perception results equal to the recording's: {same['results_identical']} of "
-        f"{same['results_compared']} compared ({same['results_recorded']} recorded)"
-    )
-    typer.echo(
-        f"commands equal to the recording's: {same['commands_identical']} of "
-        f"{same['commands_compared']} compared ({same['commands_recorded']} recorded)"
-    )
-
-
-def _run_device(
-    cfg: Any,
-    spec: Any,
-    mode: str,
-    robot: tuple[str, int] | None,
-    data_dir: Path,
-    record_to: Path | None,
-    seconds: float | None,
-    json_: bool,
-) -> None:
-    """``flexfence run`` on a real depth camera (cameras type realsense, ifm or orbbec)."""
-    from flexfence.runtime.exchange import Exchange
-    from flexfence.runtime.replay_run import DeviceRun, check_cameras_match, load_data_files
-    from flexfence.sensors.devices import open_device
-
-    camera = cfg.cameras[0]
-    if robot is None:
-        raise ConfigError(
-            f"cameras type {camera.type!r}: a real camera needs the real controller: give "
-            "--robot HOST:PORT"
-        )
-    source = open_device(camera)
-    source.connect()
-    try:
-        notes = check_cameras_match(cfg, [source.camera])
-        exchange = Exchange()
-        backgrounds, calibrations, found = load_data_files(exchange, [source.camera], data_dir, 0.0)
-    except BaseException:
-        source.disconnect()
-        raise
-    for note in [*notes, *found]:
-        typer.echo(note, err=True)
-    recorder = None
-    if record_to is not None:
-        from flexfence.sensors.mcap_recording import McapRecorder
-
-        recorder = McapRecorder(record_to).open()
-    run = DeviceRun(
-        cfg,
-        spec,
-        source=source,
-        backgrounds=backgrounds,
-        calibrations=calibrations,
-        mode=mode,
-        robot=robot,
-        exchange=exchange,
-        recorder=recorder,
-    )
-    import threading
-
-    try:
-        run.start()
-        threading.Event().wait(seconds)
-    except KeyboardInterrupt:
-        typer.echo("\nCtrl-C: stopping the robot, then everything else", err=True)
-    finally:
-        run.stop()
-    summary = run.summary()
-    if json_:
-        typer.echo(json.dumps(summary, sort_keys=True))
-    else:
-        typer.echo(json.dumps(summary, indent=2, sort_keys=True))
 
 
 def _relative_to_empty(summary: dict[str, Any], cfg: Any, spec: Any, seed: int) -> float | None:
