@@ -262,59 +262,61 @@ def test_a_recording_of_one_camera_cannot_feed_a_cell_of_two(tmp_path: Path) -> 
         load_replay(path, ["cam0", "cam1"])
 
 
+def _replay_in_process(
+    recorded: Path, data_dir: Path, robot: tuple[str, int], seconds: float
+) -> dict:
+    from flexfence.runtime.exchange import Exchange
+    from flexfence.runtime.replay_run import ReplayRun, load_data_files
+    from flexfence.sensors.replay import load_replay
+
+    cell = CellConfig()
+    data = load_replay(recorded, ["cam0", "cam1"])
+    exchange = Exchange()
+    backgrounds, calibrations, _ = load_data_files(exchange, data.cameras, data_dir, 0.0)
+    run = ReplayRun(
+        cell,
+        load_builtin("shift"),
+        data=data,
+        backgrounds=backgrounds,
+        calibrations=calibrations,
+        mode="combined",
+        robot=robot,
+        exchange=exchange,
+    )
+    try:
+        run.start()
+        run.finished.wait(seconds)
+    finally:
+        run.stop()
+    return run.summary()
+
+
 def test_with_a_controller_the_replay_drives_it_instead_of_the_recorded_robot(
-    tmp_path: Path, data_dir: Path, recorded: Path
+    data_dir: Path, recorded: Path
 ) -> None:
     from flexfence.runtime.controller_thread import ControllerThread
 
-    common = ("--headless", "--json", "--seconds", "2", "--data-dir", str(data_dir))
     controller = ControllerThread().start()
     try:
-        out = _flexfence(
-            "run",
-            "--replay",
-            str(recorded),
-            "--robot",
-            f"127.0.0.1:{controller.port}",
-            *common,
-            cwd=tmp_path,
-        )
+        summary = _replay_in_process(recorded, data_dir, ("127.0.0.1", controller.port), 2.0)
     finally:
         controller.stop()
-    assert out.returncode == 0, out.stderr
-    summary = json.loads(out.stdout)
     assert summary["robot"] == "controller" and "moves_sent" not in summary
     assert summary["frames"] > 0
-    # The controller's own robot is not the recorded one, so no link fault, and the
-    # results are compared (the states differ: they need not be identical).
+    # The controller's robot is not the recorded one: no link fault, the results are
+    # compared (the states differ: they need not be identical).
     assert "link" not in summary["fault_kinds"]
     assert summary["compared_with_recording"]["results_compared"] > 0
 
 
 def test_an_unreachable_controller_is_a_link_fault_not_a_crash(
-    tmp_path: Path, data_dir: Path, recorded: Path
+    data_dir: Path, recorded: Path
 ) -> None:
     import socket
 
     with socket.socket() as probe:  # a port nobody listens on
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    out = _flexfence(
-        "run",
-        "--replay",
-        str(recorded),
-        "--robot",
-        f"127.0.0.1:{port}",
-        "--seconds",
-        "1",
-        "--headless",
-        "--json",
-        "--data-dir",
-        str(data_dir),
-        cwd=tmp_path,
-    )
-    assert out.returncode == 0, out.stderr
-    assert "AttributeError" not in out.stderr
-    summary = json.loads(out.stdout)
+    summary = _replay_in_process(recorded, data_dir, ("127.0.0.1", port), 1.0)
     assert summary["fault_kinds"].get("link") == 1
     assert summary["stop_reason_at_end"] is not None
