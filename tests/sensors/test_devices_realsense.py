@@ -136,3 +136,34 @@ def test_realsense_without_a_device_says_so(cam0: CameraModel) -> None:
     else:  # pragma: no cover - a machine with a camera plugged in
         with pytest.raises(DeviceError, match="no RealSense with serial X"):
             source.connect()
+
+
+def test_flexfence_run_on_a_realsense_needs_the_controller_and_the_device(tmp_path) -> None:
+    from flexfence.config import CellConfig
+    from flexfence.errors import ConfigError
+    from flexfence.runtime.source_command import run_on_source
+    from flexfence.sim.scenario import load_builtin
+
+    cell = CellConfig.model_validate({"cameras": [{"id": "cam0", "type": "realsense"}]})
+
+    def run(robot: tuple[str, int] | None) -> None:
+        run_on_source(
+            cell,
+            load_builtin("shift"),
+            "realsense",
+            None,
+            "combined",
+            robot,
+            tmp_path,
+            None,
+            1.0,
+            json_=True,
+            echo=print,
+            out=print,
+        )
+
+    with pytest.raises(ConfigError, match="needs the real controller: give --robot HOST:PORT"):
+        run(None)
+    if len(rs.context().query_devices()) == 0:
+        with pytest.raises(DeviceError, match="camera cam0: no RealSense device connected"):
+            run(("127.0.0.1", 9))
