@@ -784,6 +784,14 @@ def run(
             "--record", help="Record frames, results, robot states, commands, events to MCAP."
         ),
     ] = None,
+    replay: Annotated[
+        Path | None,
+        typer.Option(
+            "--replay",
+            help="Run on this MCAP recording at its own pace instead of the simulated cell "
+            "(as cameras type 'replay'; docs/cameras.md).",
+        ),
+    ] = None,
 ) -> None:
     """Run the fence live: simulated cell, controller over TCP, camera, perception, planner."""
     import threading
@@ -815,6 +823,27 @@ def run(
     if config is not None:
         _refuse_config_problems(config, cfg)
     run_mode = cfg.planning.mode if mode is None else mode
+    from flexfence.sensors.devices import camera_source_kind
+
+    source_kind, replay_file = camera_source_kind(cfg, replay)
+    if source_kind != "simulated":  # a recording or a real camera (docs/cameras.md)
+        from flexfence.runtime.source_command import run_on_source
+
+        run_on_source(
+            cfg,
+            spec,
+            source_kind,
+            replay_file,
+            run_mode,
+            address,
+            data_dir,
+            record_to,
+            seconds,
+            json_=json_,
+            echo=lambda text: typer.echo(text, err=True),
+            out=typer.echo,
+        )
+        return
     # an option typed, else the config's sim.seed, else the scenario's own seed
     run_seed = seed if seed is not None else cfg.sim.seed if cfg.sim.seed is not None else spec.seed
     data = prepare_data_files(
