@@ -22,7 +22,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from flexfence.errors import ConfigError
 
@@ -662,6 +662,55 @@ class RobotConfig(_Frozen):
     max_connections: int = Field(
         8, ge=1, description="chosen: connections the controller serves at the same time."
     )
+    model: str = Field(
+        "thesis",
+        description="The arm perception and the planner's separation see: 'thesis' (the "
+        "thesis's arm, Thesis 3.1) or the path of a .urdf file, relative to the working "
+        "directory (docs/robot.md, Any arm from its URDF; needs the [urdf] extra).",
+    )
+    joints: tuple[str, ...] = Field(
+        (),
+        description="With a URDF model: its actuated joints in the controller's axis order. "
+        "chosen: empty, the URDF's own order (parents before children).",
+    )
+
+    @field_validator("model")
+    @classmethod
+    def _model_is_thesis_or_urdf(cls, value: str) -> str:
+        if value != "thesis" and not value.lower().endswith(".urdf"):
+            raise ValueError(f"must be 'thesis' or the path of a .urdf file, got {value!r}")
+        return value
+
+
+class PlcConfig(_Frozen):
+    """The safety output to a PLC over Modbus/TCP (docs/plc.md): the fence's verdict
+    written into the PLC's holding registers, with a heartbeat the PLC watches."""
+
+    enabled: bool = Field(
+        False, description="Write the verdict to the PLC (needs [plc]). chosen: off."
+    )
+    host: str = Field(
+        "127.0.0.1", description="The PLC's Modbus/TCP server address. chosen: loopback."
+    )
+    port: int = Field(
+        502, ge=1, le=65535, description="Its port. chosen: 502, the Modbus/TCP port."
+    )
+    device_id: int = Field(
+        1, ge=0, le=255, description="Modbus unit (device) id. chosen: 1, a common default."
+    )
+    address: int = Field(
+        0,
+        ge=0,
+        le=65535 - 6,
+        description="First of the six holding registers (docs/plc.md). chosen: 0.",
+    )
+    period_ms: float = Field(
+        50.0,
+        gt=0.0,
+        description="chosen: time between writes; the PLC's heartbeat timeout must be a "
+        "few periods longer.",
+    )
+    timeout_s: float = Field(0.5, gt=0.0, description="chosen: a write's reply timeout.")
 
 
 class SimConfig(_Frozen):
@@ -721,6 +770,7 @@ class CellConfig(_Frozen):
     planning: PlanningConfig = PlanningConfig()
     robot: RobotConfig = RobotConfig()
     sim: SimConfig = SimConfig()
+    plc: PlcConfig = PlcConfig()
 
     @model_validator(mode="after")
     def _unique_camera_ids(self) -> CellConfig:

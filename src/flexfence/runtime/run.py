@@ -40,6 +40,7 @@ from flexfence.runtime.components import (
 )
 from flexfence.runtime.exchange import Entry, Exchange
 from flexfence.runtime.fence import Fence
+from flexfence.runtime.plc import PlcThread
 from flexfence.runtime.settings import RuntimeSettings
 from flexfence.runtime.simcell import SimCell
 from flexfence.runtime.threaded import SHUTDOWN, RecorderLike, Runtime
@@ -323,6 +324,9 @@ class LiveRun:
                 for k in self.cell.camera.camera_indices:
                     write_camera(self.cell.world.cameras[k].model, self.clock.now())
         self.runtime = Runtime(self.fence, self.cell.camera, recorder=recorder, threads=threads)
+        self.plc: PlcThread | None = None
+        if config.plc.enabled:  # the verdict for the safety PLC, beside the robot link
+            self.plc = PlcThread.for_fence(self.fence, config.plc, self.clock)
         self.started_s = self.clock.now()
         self._stopped = threading.Event()
         self._stops_before_shutdown: int | None = None
@@ -338,6 +342,8 @@ class LiveRun:
     def start(self) -> None:
         self.started_s = self.clock.now()
         self.runtime.start()
+        if self.plc is not None:
+            self.plc.start()
 
     def stop(self) -> None:
         """Robot first (an acknowledged stop), then the stages, the link, the controller."""
@@ -346,6 +352,8 @@ class LiveRun:
         self._stopped.set()
         self._stops_before_shutdown = self.fence.link.loop.stops_sent
         self.runtime.stop()
+        if self.plc is not None:  # after the robot's stop: the last verdict says not running
+            self.plc.stop()
         self.client.close()
         self.cell.stop()
 
