@@ -5,7 +5,13 @@ under the arm, touching the moving arm, entering from the side, reaching fast)
 plus the built-in ``touch``, and 3,000 frames of the working empty cell, through
 the ``model`` and ``thesis`` methods; prints one table and, with ``--json``, one
 JSON object. Usage: ``python benchmarks/perception_model_quality.py [--json]
-[--empty-frames N]``.
+[--empty-frames N] [--robot PATH.urdf --scenarios DIR]``.
+
+With ``--robot`` the arm of a URDF stands in the simulated cell and in the
+perception's robot model (docs/robot.md, Any arm from its URDF), and the cases are
+read from ``--scenarios`` (the same file names, ``touch.toml`` for the built-in
+``touch``): ``benchmarks/ur5e-scenarios`` holds the cases for the UR5e on its
+pedestal (``src/flexfence/robot/descriptions/ur5e/ur5e-pedestal.urdf``).
 """
 
 from __future__ import annotations
@@ -16,7 +22,8 @@ import math
 from pathlib import Path
 
 from flexfence.evaluation.model_quality import METHODS, Figures, run_scenario
-from flexfence.sim.scenario import load_builtin, load_scenario_file
+from flexfence.robot.urdf import UrdfDescription
+from flexfence.sim.scenario import Scenario, load_builtin, load_scenario_file
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "tests" / "perception" / "scenarios"
 CASES = (
@@ -33,18 +40,27 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--empty-frames", type=int, default=3000)
     parser.add_argument("--background-frames", type=int, default=200)
+    parser.add_argument("--robot", type=Path, help="URDF of the arm (default: the thesis's)")
+    parser.add_argument("--scenarios", type=Path, default=SCENARIOS, help="folder of the cases")
     args = parser.parse_args()
+    robot = None if args.robot is None else UrdfDescription.load(args.robot)
+
+    def load_case(name: str) -> Scenario:
+        path = args.scenarios / f"{name}.toml"
+        if name == "touch" and not path.exists():
+            return load_builtin("touch")
+        return load_scenario_file(path, robot)
+
     figures: dict[str, dict[str, Figures]] = {}
-    for name in CASES:
+    for name in (*CASES, "touch"):
         figures[name] = run_scenario(
-            load_scenario_file(SCENARIOS / f"{name}.toml"),
-            background_frames=args.background_frames,
+            load_case(name), background_frames=args.background_frames, robot=robot
         )
-    figures["touch"] = run_scenario(load_builtin("touch"), background_frames=args.background_frames)
     figures["model-empty-working"] = run_scenario(
-        load_scenario_file(SCENARIOS / "model-empty-working.toml"),
+        load_case("model-empty-working"),
         frames=args.empty_frames,
         background_frames=args.background_frames,
+        robot=robot,
     )
     out = {case: {m: f.as_dict() for m, f in per.items()} for case, per in figures.items()}
     if args.json:

@@ -32,10 +32,16 @@ config_app = typer.Typer(no_args_is_help=True, help="Show or check a cell config
 app.add_typer(config_app, name="config")
 
 
-def _load_config(path: Path | None) -> Any:
+def _load_config(path: Path | None, command: str | None = None) -> Any:
+    """The cell config; with ``command``, one that runs the thesis's arm only refuses a
+    URDF ``robot.model`` (docs/robot.md)."""
     from flexfence.config import CellConfig, load_config
+    from flexfence.robot.description import require_thesis_arm
 
-    return load_config(path) if path is not None else CellConfig()
+    cfg = load_config(path) if path is not None else CellConfig()
+    if command is not None:
+        require_thesis_arm(cfg.robot.model, command)
+    return cfg
 
 
 # --- config ----------------------------------------------------------------------
@@ -108,7 +114,7 @@ def sim(
     if (scenario is None) == (scenario_file is None):
         raise ConfigError("give exactly one of --scenario NAME or --scenario-file FILE (or --list)")
     spec = load_builtin(scenario) if scenario is not None else load_scenario_file(scenario_file)  # type: ignore[arg-type]
-    cfg = _load_config(config)
+    cfg = _load_config(config, "flexfence sim")
     duration = spec.duration_s if seconds is None else seconds
     if duration <= 0:
         raise ConfigError(f"--seconds must be positive, got {seconds}")
@@ -185,7 +191,7 @@ def record(
     duration = spec.duration_s if seconds is None else seconds
     if duration <= 0:
         raise ConfigError(f"--seconds must be positive, got {seconds}")
-    world = SimWorld(spec, _load_config(config), seed=seed)
+    world = SimWorld(spec, _load_config(config, "flexfence record"), seed=seed)
     with typer.progressbar(length=1, label=f"recording {spec.name}", file=sys.stderr) as bar:
 
         def progress(done: int, total: int) -> None:
@@ -259,7 +265,7 @@ def perceive(
     if background is not None and (background_frames is not None or save_background):
         raise ConfigError("give --background FILE or --background-frames K, not both")
     recording = read_recording(input_)
-    cfg = _load_config(config)
+    cfg = _load_config(config, "flexfence perceive")
     if offset_mm is not None:
         cfg = _with_perception(cfg, offset_mm=offset_mm)
     record = load_calibration(calibration, recording.camera) if calibration is not None else None
@@ -395,7 +401,7 @@ def calibrate(
     if marker_pixels is not None:
         pairs = [_pixel_pair(part) for part in marker_pixels.split(";")]
         pixels = [(int(p[0]), int(p[1])) for p in pairs if p is not None]
-    cfg = _load_config(config)
+    cfg = _load_config(config, "flexfence calibrate")
     if seed is None:
         seed = cfg.sim.seed if cfg.sim.seed is not None else 0
     ids = [c.id for c in cfg.cameras]
@@ -727,6 +733,9 @@ def run(
 
     clock = WallClock()
     cfg = exchange.load_config(config, clock.now())
+    from flexfence.robot.description import require_thesis_arm
+
+    require_thesis_arm(cfg.robot.model, "flexfence run")
     run_mode = cfg.planning.mode if mode is None else mode
     # an option typed, else the config's sim.seed, else the scenario's own seed
     run_seed = seed if seed is not None else cfg.sim.seed if cfg.sim.seed is not None else spec.seed
@@ -994,7 +1003,7 @@ def evaluate(
     """Run scenarios in lock-step and measure safety and productivity (docs/evaluation.md)."""
     from flexfence.evaluation import campaign as evaluation
 
-    cfg = _load_config(config)
+    cfg = _load_config(config, "flexfence evaluate")
     mode = cfg.planning.mode if mode is None else mode
     robot_method = robot_method or cfg.perception.robot_method or "model"
     seed = cfg.sim.seed if seed is None else seed
@@ -1139,7 +1148,11 @@ def coverage(
     if frames is not None and frames < 1:
         raise ConfigError(f"--frames must be at least 1, got {frames}")
     result = cell_coverage(
-        _load_config(config), data_dir, acquire=acquire, seed=seed, frames=frames
+        _load_config(config, "flexfence coverage"),
+        data_dir,
+        acquire=acquire,
+        seed=seed,
+        frames=frames,
     )
     write_coverage_png(result.space, result.report, result.camera_positions_m, out)
     if json_:

@@ -50,7 +50,7 @@ from flexfence.perception.pipeline import (
     Stages,
     background_exclusion,
 )
-from flexfence.robot.kinematics import FIXED_CAPSULES, forward
+from flexfence.robot.description import RobotDescription, base_cylinder
 from flexfence.robot.state import RobotState
 from flexfence.sim.scenario import Scenario
 from flexfence.sim.scene import LABEL_PERSON_FIRST
@@ -77,9 +77,10 @@ def true_calibration(world: SimWorld, camera_index: int = 0) -> CalibrationRecor
     )
     points_camera = points_robot @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]
     pixels = camera.model.project(points_camera)
-    top = T_camera_world @ np.array([0.0, 0.0, world.arm.base_height_m, 1.0])
+    base_radius_m, base_height_m = base_cylinder(world.robot)
+    top = T_camera_world @ np.array([0.0, 0.0, base_height_m, 1.0])
     row, col = camera.model.project(top[:3])
-    radius_px = world.arm.base_radius_m * camera.model.fx / top[2]
+    radius_px = base_radius_m * camera.model.fx / top[2]
     return CalibrationRecord(
         camera_id=camera.model.camera_id,
         width_px=camera.model.width_px,
@@ -147,13 +148,15 @@ def build_pipelines(
     seed: int,
     methods: Sequence[str] = METHODS,
     perception: PerceptionConfig | None = None,
+    robot: RobotDescription | None = None,
 ) -> tuple[dict[str, PerceptionPipeline | CameraFusion], CalibrationRecord]:
     """One perception per method with its backgrounds learned in the empty cell.
 
     ``model`` uses every camera of ``config``, fused (``perceiving_cameras``); ``thesis``
-    the first. The calibration returned is the first camera's.
+    the first. The calibration returned is the first camera's. ``robot``: the arm in the
+    cell and in the perception's model (default: the thesis's).
     """
-    empty = SimWorld(_empty_cell(scenario), config, seed=seed + 10_000)
+    empty = SimWorld(_empty_cell(scenario), config, seed=seed + 10_000, robot=robot)
     period = 1.0 / empty.cameras[0].config.frame_rate_hz
     base = perception or config.perception
     stages = Stages(depiction=False, proximity=False, metric_distance=False, reachable=False)
@@ -181,6 +184,7 @@ def build_pipelines(
                         empty.cameras[k].model,
                         calibrations[k],
                         truth.robot_joints_rad,
+                        arm=empty.robot,
                         margin_px=cfg.robot_margin_px,
                     )
                     builder.add_frame(renders[k].frame, exclude)
@@ -196,6 +200,7 @@ def build_pipelines(
                 config=cfg,
                 calibration=calibrations[k],
                 stages=stages,
+                arm=empty.robot,
             )
             for k, builder in zip(indices, builders, strict=True)
         ]
@@ -216,8 +221,12 @@ def run_scenario(
     contact_frames: int = 2,
     perception: PerceptionConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
+    robot: RobotDescription | None = None,
 ) -> dict[str, Figures]:
-    """Run ``scenario`` through every method; returns the figures per method."""
+    """Run ``scenario`` through every method; returns the figures per method.
+
+    ``robot``: the arm in the simulated cell and in the perception's robot model, both
+    from the same description (default: the thesis's arm)."""
     config = config or CellConfig()
     seed = scenario.seed if seed is None else seed
     pipelines, _ = build_pipelines(
@@ -227,8 +236,9 @@ def run_scenario(
         seed=seed,
         methods=methods,
         perception=perception,
+        robot=robot,
     )
-    world = SimWorld(scenario, config, seed=seed)
+    world = SimWorld(scenario, config, seed=seed, robot=robot)
     period = 1.0 / world.cameras[0].config.frame_rate_hz
     n = frames if frames is not None else round(scenario.duration_s / period)
     figures = {m: Figures() for m in methods}
@@ -240,7 +250,7 @@ def run_scenario(
         renders, truth = world.render(t, i)
         frame = renders[0].frame
         labels = renders[0].labels
-        moving = [c for c in truth.robot if c.name not in FIXED_CAPSULES]
+        moving = [c for c in truth.robot if c.name not in world.robot.fixed_capsules]
         distances = [
             min_capsule_distance(moving, truth.people[name]) if truth.people[name] else math.inf
             for name in names
@@ -261,7 +271,7 @@ def run_scenario(
             result: PerceptionResult | FusedResult
             if isinstance(pipeline, CameraFusion):
                 q = truth.robot_joints_rad
-                state = RobotState(t_s=t, q_rad=q, T_base_tcp=forward(world.arm, q))
+                state = RobotState(t_s=t, q_rad=q, T_base_tcp=world.robot.forward(q))
                 result = pipeline.process_frames([r.frame for r in renders], state)
             else:
                 result = pipeline.process_arrays(

@@ -46,7 +46,7 @@ from flexfence.geometry.capsules import Capsule
 from flexfence.perception import robot_model as rm
 from flexfence.perception.monitored import MonitoredSpace, lower_by_space
 from flexfence.perception.pipeline import PerceptionPipeline, PerceptionResult, Stages
-from flexfence.robot.kinematics import FIXED_CAPSULES, link_capsules
+from flexfence.robot.kinematics import FIXED_CAPSULES
 from flexfence.robot.state import RobotState
 
 OTHER_CAMERA_STAGES = Stages(
@@ -132,6 +132,7 @@ def fuse_results(
     capsules: Sequence[Capsule] | None = None,
     *,
     horizon_m: float = math.inf,
+    fixed: frozenset[str] = FIXED_CAPSULES,
 ) -> FusedResult:
     """Fuse one capture's per-camera results, the primary first (module docstring).
 
@@ -139,7 +140,8 @@ def fuse_results(
     (``link_capsules``, the order of every result's per-link fields), for the other
     cameras' visible points (None: only the primary's separation). ``horizon_m``: the
     per-link horizon (``PerceptionConfig.separation_horizon_m``): the other cameras'
-    points at or beyond it do not enter ``link_separation_m``.
+    points at or beyond it do not enter ``link_separation_m``. ``fixed``: the names of
+    the capsules no joint moves (``RobotDescription.fixed_capsules``).
     """
     if not results:
         raise ValueError("fuse_results needs at least one camera's result")
@@ -159,7 +161,7 @@ def fuse_results(
                 f"{len(capsules)} capsules for results of {link.shape[0]} links; give "
                 "link_capsules at the capture time"
             )
-        moving = np.array([c.name not in FIXED_CAPSULES for c in capsules])
+        moving = np.array([c.name not in fixed for c in capsules])
         # The separation's own distance and closest-point code, in the robot frame.
         stacked = rm.capsules_in_camera(capsules, np.eye(4))
         for other in results[1:]:
@@ -272,8 +274,13 @@ class CameraFusion:
         ]
         capsules = None
         if robot_state is not None:
-            capsules = link_capsules(self.primary.arm, robot_state.q_rad)
-        fused = fuse_results(results, capsules, horizon_m=self.primary.config.separation_horizon_m)
+            capsules = self.primary.robot.link_capsules(robot_state.q_rad)
+        fused = fuse_results(
+            results,
+            capsules,
+            horizon_m=self.primary.config.separation_horizon_m,
+            fixed=self.primary.robot.fixed_capsules,
+        )
         if self.monitored_space is not None and capsules is not None:
             fused = lower_by_space(fused, self.monitored_space, capsules)
         return fused

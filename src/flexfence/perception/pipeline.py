@@ -46,12 +46,11 @@ from flexfence.perception.proximity import (
 )
 from flexfence.perception.reachable import ReachableSpace
 from flexfence.perception.regions import Regions, VirtualBase, find_regions, size_filter
+from flexfence.robot.description import RobotDescription, ThesisDescription, as_description
 from flexfence.robot.kinematics import (
     CAPSULE_NAMES,
     FIXED_CAPSULES,
     ArmModel,
-    default_arm,
-    link_capsules,
 )
 from flexfence.robot.state import RobotState
 
@@ -93,8 +92,8 @@ def _no_link_separation() -> NDArray[np.float64]:
     return _readonly(np.full(len(CAPSULE_NAMES), np.inf))  # type: ignore[return-value]
 
 
-def _no_link_points() -> NDArray[np.float64]:
-    return _readonly(np.full((len(CAPSULE_NAMES), 3), np.nan))  # type: ignore[return-value]
+def _no_link_points(count: int = len(CAPSULE_NAMES)) -> NDArray[np.float64]:
+    return _readonly(np.full((count, 3), np.nan))  # type: ignore[return-value]
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,7 +238,9 @@ class PerceptionPipeline:
         method, gives the virtual base when none is given, and puts object points
         into the robot base frame.
     arm:
-        The robot's geometry for the model method (default: ``default_arm()``).
+        The robot's geometry for the model method: the thesis's ``ArmModel`` (default:
+        ``default_arm()``) or any :class:`~flexfence.robot.description.RobotDescription`
+        (an arm from its URDF); per-link results follow its ``capsule_names``.
 
     >>> from flexfence.perception.background import BackgroundBuilder
     >>> cam = CameraModel.from_fov(32, 24, 40, 30)
@@ -262,7 +263,7 @@ class PerceptionPipeline:
         base_radius_px: float | None = None,
         stages: Stages | None = None,
         calibration: CalibrationRecord | None = None,
-        arm: ArmModel | None = None,
+        arm: ArmModel | RobotDescription | None = None,
     ) -> None:
         if not isinstance(background, Background):
             raise TypeError(f"background must be a Background, got {type(background).__name__}")
@@ -286,7 +287,15 @@ class PerceptionPipeline:
                 "robot_method 'model' needs a calibration (T_robot_camera): run "
                 "`flexfence calibrate` and pass the calibration, or use robot_method 'thesis'"
             )
-        self.arm = arm or default_arm()
+        self.robot = as_description(arm)
+        # The thesis's arm model where the robot is the thesis's (callers read its DH data).
+        self.arm: ArmModel | None = (
+            self.robot.arm if isinstance(self.robot, ThesisDescription) else None
+        )
+        self._moving = np.array(
+            [n not in self.robot.fixed_capsules for n in self.robot.capsule_names]
+        )
+        self._moving.setflags(write=False)
         self.T_robot_camera: NDArray[np.float64] | None = None
         self.T_camera_robot: NDArray[np.float64] | None = None
         if calibration is not None:
@@ -362,14 +371,14 @@ class PerceptionPipeline:
             robot_speed_m_s=speed,
         )
         if self.monitored_space is not None and q is not None and self.robot_method == "model":
-            result = lower_by_space(result, self.monitored_space, link_capsules(self.arm, q))
+            result = lower_by_space(result, self.monitored_space, self.robot.link_capsules(q))
         return result
 
     def robot_image(self, q_rad: NDArray[np.float64]) -> rm.ModelImage:
         """The robot's expected image at joints ``q_rad`` (6,) rad (needs the calibration)."""
         if self.T_camera_robot is None:
             raise ValueError("the robot's expected image needs a calibration (T_robot_camera)")
-        capsules = rm.capsules_in_camera(link_capsules(self.arm, q_rad), self.T_camera_robot)
+        capsules = rm.capsules_in_camera(self.robot.link_capsules(q_rad), self.T_camera_robot)
         return rm.render_depth(self.camera, capsules)
 
     def background_exclusion(self, q_rad: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -495,7 +504,10 @@ class PerceptionPipeline:
             object_points = self._object_points(distance_m, regions.object_mask)
             robot_mask = regions.robot_mask
             link_separation = _thesis_link_separation(
-                separation_m, bool(regions.object_ids), self.config.separation_horizon_m
+                separation_m,
+                bool(regions.object_ids),
+                self.config.separation_horizon_m,
+                len(self.robot.capsule_names),
             )
             t = clock()
         valid_monitored = np.count_nonzero(valid_now & self._monitored)
@@ -527,6 +539,8 @@ class PerceptionPipeline:
                 "robot_mask": robot_mask,
                 "separation_m": separation_m,
                 "link_separation_m": link_separation,
+                "link_robot_point_m": _no_link_points(len(link_separation)),
+                "link_object_point_m": _no_link_points(len(link_separation)),
                 "contact": collision,
                 "object_points_m": object_points,
             }
@@ -603,8 +617,8 @@ class PerceptionPipeline:
         clock = time.perf_counter
         t0 = clock()
         assert self.T_camera_robot is not None and self.T_robot_camera is not None
-        capsules = rm.capsules_in_camera(link_capsules(self.arm, q_rad), self.T_camera_robot)
-        moving = MOVING_CAPSULES
+        capsules = rm.capsules_in_camera(self.robot.link_capsules(q_rad), self.T_camera_robot)
+        moving = self._moving
         if self._static_image is None:
             # The fixed capsules (the base) never move: render them once.
             self._static_image = rm.render_depth(self.camera, _subset(capsules, ~moving))
@@ -796,7 +810,7 @@ def _subset(capsules: rm.CameraCapsules, part: NDArray[np.bool_]) -> rm.CameraCa
 
 
 def _thesis_link_separation(
-    separation_m: float, has_objects: bool, horizon_m: float
+    separation_m: float, has_objects: bool, horizon_m: float, count: int = len(CAPSULE_NAMES)
 ) -> NDArray[np.float64]:
     """float64 (K,): the thesis method's per-link separation (no model of the robot's links).
 
@@ -817,7 +831,7 @@ def _thesis_link_separation(
         value = max(float(separation_m), 0.0)
     if not value < horizon_m:
         value = math.inf
-    return _readonly(np.full(len(CAPSULE_NAMES), value))  # type: ignore[return-value]
+    return _readonly(np.full(count, value))  # type: ignore[return-value]
 
 
 def _to_robot(
@@ -831,7 +845,7 @@ def background_exclusion(
     calibration: CalibrationRecord,
     q_rad: NDArray[np.float64],
     *,
-    arm: ArmModel | None = None,
+    arm: ArmModel | RobotDescription | None = None,
     margin_px: int = 1,
 ) -> NDArray[np.bool_]:
     """bool (H, W): pixels the robot model covers at ``q_rad`` (6,) rad, grown by ``margin_px``.
@@ -843,7 +857,7 @@ def background_exclusion(
     """
     calibration.check_camera(camera)
     T_camera_robot = np.linalg.inv(np.asarray(calibration.T_robot_camera, np.float64))
-    capsules = rm.capsules_in_camera(link_capsules(arm or default_arm(), q_rad), T_camera_robot)
+    capsules = rm.capsules_in_camera(as_description(arm).link_capsules(q_rad), T_camera_robot)
     return robot_exclusion(rm.render_depth(camera, capsules), margin_px)
 
 

@@ -147,7 +147,7 @@ class RobotRoutine:
     """A scripted routine: synchronised PTP moves over joint waypoints, cycling
     (thesis 4.4.1, eq. 1), with a dwell at each waypoint."""
 
-    def __init__(self, arm: kinematics.ArmModel, program: JointProgram) -> None:
+    def __init__(self, arm: kinematics.JointLimits, program: JointProgram) -> None:
         self.program = program
         waypoints = [np.radians(np.asarray(w, dtype=float)) for w in program.waypoints_deg]
         self.start_q = waypoints[0]

@@ -65,6 +65,11 @@ class RobotDescription(Protocol):
         ...
 
     @property
+    def max_joint_accel_rad_s2(self) -> FloatArray:
+        """float64 (n,), joint acceleration limits, rad/s^2, positive."""
+        ...
+
+    @property
     def capsule_names(self) -> tuple[str, ...]:
         """The names of :meth:`link_capsules`, in order."""
         ...
@@ -118,6 +123,10 @@ class ThesisDescription:
         return np.asarray(self.arm.max_joint_speed_rad_s, dtype=np.float64)
 
     @property
+    def max_joint_accel_rad_s2(self) -> FloatArray:
+        return np.asarray(self.arm.max_joint_accel_rad_s2, dtype=np.float64)
+
+    @property
     def capsule_names(self) -> tuple[str, ...]:
         return kinematics.CAPSULE_NAMES
 
@@ -130,6 +139,59 @@ class ThesisDescription:
 
     def link_capsules(self, q_rad: ArrayLike) -> list[Capsule]:
         return kinematics.link_capsules(self.arm, q_rad)
+
+
+def as_description(arm: kinematics.ArmModel | RobotDescription | None) -> RobotDescription:
+    """``arm`` as a description: an ``ArmModel`` wrapped, None the thesis's arm."""
+    if arm is None or isinstance(arm, kinematics.ArmModel):
+        return ThesisDescription(arm)
+    return arm
+
+
+def base_cylinder(robot: RobotDescription) -> tuple[float, float]:
+    """``(radius_m, height_m)`` of the fixed base standing on the floor around the origin.
+
+    The thesis's arm: its base cylinder (``ArmModel.base_radius_m``, ``base_height_m``);
+    other arms: the widest fixed capsule's radius and the top of the fixed capsules
+    at their highest (the thesis's robot method finds the robot as the region that holds
+    this base's circle, Thesis 5.2.4.3).
+    """
+    if isinstance(robot, ThesisDescription):
+        return robot.arm.base_radius_m, robot.arm.base_height_m
+    fixed = [
+        c
+        for c in robot.link_capsules(np.zeros(len(robot.joint_names)))
+        if c.name in robot.fixed_capsules
+    ]
+    if not fixed:
+        raise ValueError(f"robot {robot.name!r} has no fixed base capsule")
+    radius = max(c.radius_m for c in fixed)
+    height = max(max(float(c.a_m[2]), float(c.b_m[2])) + c.radius_m for c in fixed)
+    return radius, height
+
+
+def require_thesis_arm(model: str, command: str) -> None:
+    """Refuse a URDF ``robot.model`` where ``command`` runs the thesis's arm only.
+
+    The planner (its reachability and link speeds), the simulated controller (its
+    analytic inverse kinematics) and the calibration procedures are built on the
+    thesis's DH arm; a URDF arm drives perception and the simulated cell in the
+    evaluation of the model method (docs/robot.md, Any arm from its URDF).
+
+    Raises
+    ------
+    ConfigError
+        Naming the key, the model and the command.
+    """
+    if model != THESIS_MODEL:
+        from flexfence.errors import ConfigError
+
+        raise ConfigError(
+            f"robot.model = {model!r}: {command} runs the thesis's arm only; an arm from "
+            "its URDF drives perception and the simulated cell in "
+            "benchmarks/perception_model_quality.py --robot (docs/robot.md, Any arm from "
+            "its URDF)"
+        )
 
 
 def load_description(

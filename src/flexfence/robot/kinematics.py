@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -68,6 +68,25 @@ _HALF_PI = 0.5 * math.pi
 # Below this |sin| a branch angle is arbitrary (axis 1 or axes 4/6 collinear) and the hint is used.
 _DEGENERATE = 1e-9
 _DH_ALPHA = (-_HALF_PI, 0.0, -_HALF_PI, _HALF_PI, -_HALF_PI, 0.0)
+
+
+class JointLimits(Protocol):
+    """What :func:`plan_ptp` reads of an arm: per-axis limits (rad, rad/s, rad/s^2).
+
+    :class:`ArmModel` and every :class:`~flexfence.robot.description.RobotDescription`
+    provide them, so a scripted routine runs on any six-axis arm."""
+
+    @property
+    def joint_min_rad(self) -> ArrayLike: ...
+
+    @property
+    def joint_max_rad(self) -> ArrayLike: ...
+
+    @property
+    def max_joint_speed_rad_s(self) -> ArrayLike: ...
+
+    @property
+    def max_joint_accel_rad_s2(self) -> ArrayLike: ...
 
 
 def _tuple6(name: str, values: tuple[float, ...]) -> None:
@@ -935,7 +954,7 @@ class PtpMotion:
 
 
 def plan_ptp(
-    arm: ArmModel, q_start: ArrayLike, q_goal: ArrayLike, speed_fraction: float = 1.0
+    arm: JointLimits, q_start: ArrayLike, q_goal: ArrayLike, speed_fraction: float = 1.0
 ) -> PtpMotion:
     """Plan a synchronised point-to-point motion (Thesis eq. 1).
 
@@ -948,7 +967,7 @@ def plan_ptp(
     Parameters
     ----------
     arm:
-        The arm model (limits).
+        The arm's limits (an ``ArmModel`` or a ``RobotDescription``).
     q_start, q_goal:
         Joint angles, shape (6,), radians; both within the joint limits.
     speed_fraction:

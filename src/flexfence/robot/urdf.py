@@ -51,6 +51,12 @@ _RADIUS_STEPS = 24
 _NELDER_MEAD = {"xatol": 1e-6, "fatol": 1e-12, "maxfev": 600}
 
 
+#: A URDF has no acceleration limits; the simulated controller and the scripted routines
+#: take this many times each joint's speed limit per second (full speed in 0.25 s; the
+#: thesis arm's take 0.26 to 0.33 s).
+ACCEL_PER_SPEED_PER_S = 4.0
+
+
 class UrdfError(ValueError):
     """A URDF the fence cannot use; the message names the file and what is wrong."""
 
@@ -467,6 +473,11 @@ class UrdfDescription:
     @property
     def max_joint_speed_rad_s(self) -> FloatArray:
         return self._limits[2].copy()
+
+    @property
+    def max_joint_accel_rad_s2(self) -> FloatArray:
+        """A URDF gives no acceleration: :data:`ACCEL_PER_SPEED_PER_S` times the speed limits."""
+        return ACCEL_PER_SPEED_PER_S * self._limits[2]
 
     @property
     def capsule_names(self) -> tuple[str, ...]:

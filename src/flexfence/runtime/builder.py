@@ -20,6 +20,7 @@ from flexfence.config import CellConfig
 from flexfence.frames import CameraModel
 from flexfence.geometry.calibration_file import CalibrationRecord
 from flexfence.perception.background import Background
+from flexfence.robot.description import require_thesis_arm
 from flexfence.runtime.components import build_cell_perception, make_planner
 from flexfence.runtime.control_loop import RobotLink
 from flexfence.runtime.exchange import Exchange
@@ -59,6 +60,7 @@ def build_fence(
     ``planner``: replace the built ones (tests, the oracle); ``own_data``: the given
     perception needs no data files.
     """
+    require_thesis_arm(config.robot.model, "the fence (flexfence run, evaluate)")
     method = resolved_method(config, robot_method)
     problems: dict[str, str] = {}
     if not own_data:

@@ -76,13 +76,15 @@ def scenario_problems(
     objects: Sequence[tuple[int, ObjectSpec]],
     floor: FloorPlan | None = None,
     all_names: dict[str, list[tuple[int, str]]] | None = None,
+    robot_links: Sequence[str] | None = None,
 ) -> list[Problem]:
     """Every problem of the scenario as a whole; the parts come with their list index.
 
     ``all_names`` (``"people"``/``"objects"``/``"areas"`` -> ``(index, name)``) gives
     the names of every part, also those whose other values are invalid and left
     out of ``people``/``objects``/``areas``: names and references are checked on
-    them.
+    them. ``robot_links``: the moving links a person may reach for (default: the
+    thesis arm's, ``CAPSULE_NAMES`` without the base).
     """
     floor = FloorPlan.standard() if floor is None else floor
     if all_names is None:
@@ -150,7 +152,7 @@ def scenario_problems(
 
     # people, one after the other: each wander keeps clear of the people before it
     for i, spec in people:
-        problems += _person_field_problems(i, spec, boxes, floor)
+        problems += _person_field_problems(i, spec, boxes, floor, robot_links)
     floor_xy = {o.name: o.position_m for _, o in objects if o.position_m is not None}
     planned = plan_people(list(people), boxes, seed, floor, floor_xy)
     for index, walker in planned:
@@ -199,6 +201,7 @@ def _person_field_problems(
     spec: PersonSpec,
     boxes: dict[str, tuple[tuple[float, float], tuple[float, float]]],
     floor: FloorPlan,
+    robot_links: Sequence[str] | None = None,
 ) -> list[Problem]:
     problems: list[Problem] = []
     radius = body_radius_m(spec.height_m)
@@ -221,7 +224,7 @@ def _person_field_problems(
                 ((*loc, "area"), f"unknown area {action.area!r}; areas: {sorted(boxes)}")
             )
         if isinstance(action, Reach) and action.target_robot_link is not None:
-            links = list(CAPSULE_NAMES[1:])
+            links = list(CAPSULE_NAMES[1:] if robot_links is None else robot_links)
             if action.target_robot_link not in links:
                 problems.append(
                     (

@@ -13,7 +13,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    model_validator,
+)
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from flexfence.config import format_validation_error, read_toml
@@ -204,10 +211,12 @@ class RobotProgram(_Strict):
     )
 
     @model_validator(mode="after")
-    def _within_joint_limits(self) -> RobotProgram:
+    def _within_joint_limits(self, info: ValidationInfo) -> RobotProgram:
         from flexfence.robot.kinematics import default_arm
 
-        arm = default_arm()
+        # The arm the waypoints are for: the loader's (load_scenario_file's robot), else
+        # the thesis's.
+        arm = (info.context or {}).get("robot") or default_arm()
         problems: list[Problem] = []
         for i, waypoint in enumerate(self.waypoints_deg):
             for axis, value in enumerate(waypoint):
@@ -251,7 +260,7 @@ class Scenario(_Strict):
     objects: list[ObjectSpec] = Field(default_factory=list)
 
     @model_validator(mode="after")
-    def _as_a_whole(self) -> Scenario:
+    def _as_a_whole(self, info: ValidationInfo) -> Scenario:
         from flexfence.sim.checks import scenario_problems
 
         raise_problems(
@@ -260,6 +269,7 @@ class Scenario(_Strict):
                 list(enumerate(self.areas)),
                 list(enumerate(self.people)),
                 list(enumerate(self.objects)),
+                robot_links=_moving_links((info.context or {}).get("robot")),
             ),
             "Scenario",
             kind=_WHOLE,
@@ -279,8 +289,19 @@ def builtin_names() -> list[str]:
 _LINE = re.compile(r"^[^\n]*?:(\d+): ")
 
 
-def load_scenario_file(path: str | Path) -> Scenario:
+def _moving_links(robot: Any) -> list[str] | None:
+    """The moving links of a ``RobotDescription`` (None: the thesis arm's, the default)."""
+    if robot is None:
+        return None
+    return [n for n in robot.capsule_names if n not in robot.fixed_capsules]
+
+
+def load_scenario_file(path: str | Path, robot: Any = None) -> Scenario:
     """Load a scenario from a TOML file.
+
+    ``robot``: the ``RobotDescription`` of the arm in the cell (default: the thesis's):
+    the waypoints must lie within its joint limits, a reach for a robot link must name
+    one of its moving links.
 
     Every problem, of a single value or of the scenario as a whole, raises one
     :class:`ConfigError` that lists them all, in line order, each as
@@ -288,12 +309,13 @@ def load_scenario_file(path: str | Path) -> Scenario:
     """
     path = Path(path)
     data, text = read_toml(path)
+    context = None if robot is None else {"robot": robot}
     try:
-        return Scenario.model_validate(data)
+        return Scenario.model_validate(data, context=context)
     except ValidationError as exc:
         errors: list[Any] = list(exc.errors())
         if not any(e["type"] == _WHOLE for e in errors):
-            errors += _whole_scenario_errors(data, errors)
+            errors += _whole_scenario_errors(data, errors, _moving_links(robot))
         combined = ValidationError.from_exception_data("Scenario", _as_init(errors))
         lines = format_validation_error(combined, text, str(path)).splitlines()
         unique = list(dict.fromkeys(lines))
@@ -320,7 +342,9 @@ def _as_init(errors: list[Any]) -> list[InitErrorDetails]:
     ]
 
 
-def _whole_scenario_errors(data: Any, field_errors: list[Any]) -> list[dict[str, Any]]:
+def _whole_scenario_errors(
+    data: Any, field_errors: list[Any], robot_links: list[str] | None = None
+) -> list[dict[str, Any]]:
     """The checks of the scenario as a whole, run on the parts that are valid by themselves
     (so a bad value elsewhere does not hide them)."""
     from flexfence.sim.checks import scenario_problems
@@ -359,6 +383,7 @@ def _whole_scenario_errors(data: Any, field_errors: list[Any]) -> list[dict[str,
         valid("people", PersonSpec),
         valid("objects", ObjectSpec),
         all_names={key: names(key) for key in ("areas", "people", "objects")},
+        robot_links=robot_links,
     )
     return [{"loc": loc, "msg": message} for loc, message in problems]
 

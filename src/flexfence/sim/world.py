@@ -29,6 +29,7 @@ from flexfence.geometry.capsules import (
 )
 from flexfence.planning.routine import RobotRoutine
 from flexfence.robot import kinematics
+from flexfence.robot.description import RobotDescription, ThesisDescription
 from flexfence.sim.camera import Render, SimCamera
 from flexfence.sim.checks import area_boxes
 from flexfence.sim.layout import REFERENCE_MARKERS, REFLECTIVITY, CellLayout
@@ -117,6 +118,10 @@ class SimWorld:
         The static cell (default: the standard cell of ``docs/simulation.md``
         with the configured wall height); the scenario's reference markers are
         added to it.
+    robot:
+        The arm standing in the cell, rendered from its capsules (default: the
+        thesis's arm); its first capsule is its fixed base. The scenario's joint
+        waypoints are its joints, in its axis order.
     """
 
     def __init__(
@@ -125,12 +130,14 @@ class SimWorld:
         config: CellConfig,
         seed: int | None = None,
         layout: CellLayout | None = None,
+        robot: RobotDescription | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config
         self.seed = scenario.seed if seed is None else seed
         self.arm = kinematics.default_arm()
-        self.routine = RobotRoutine(self.arm, scenario.robot)
+        self.robot: RobotDescription = robot if robot is not None else ThesisDescription(self.arm)
+        self.routine = RobotRoutine(self.robot, scenario.robot)
         self._joints_override: NDArray[np.float64] | None = None
         self._joint_source: Callable[[float], NDArray[np.float64]] | None = None
         floor = FloorPlan.standard()
@@ -149,7 +156,9 @@ class SimWorld:
         if scenario.markers:
             layout = replace(layout, markers=REFERENCE_MARKERS)
         self.layout = layout
-        robot_capsules = kinematics.link_capsules(self.arm, self.routine.start_q)
+        robot_capsules = self.robot.link_capsules(self.routine.start_q)
+        if robot_capsules[0].name not in self.robot.fixed_capsules:
+            raise ValueError(f"robot {self.robot.name!r}: its first capsule must be its fixed base")
         self.n_robot_links = len(robot_capsules) - 1  # the base is static
         capsule_slots = [(LABEL_ROBOT, REFLECTIVITY["robot"])] * self.n_robot_links
         self.tool_marker_radius_m = scenario.robot.tool_marker_radius_m
@@ -227,7 +236,7 @@ class SimWorld:
         """The reflective ball the robot carries, centred on its TCP (a sphere capsule)."""
         if self.tool_marker_radius_m is None:
             raise ValueError("this scenario's robot carries no tool marker")
-        centre = kinematics.forward(self.arm, q_rad)[:3, 3]
+        centre = self.robot.forward(q_rad)[:3, 3]
         return Capsule(centre, centre.copy(), self.tool_marker_radius_m, "tool_marker")
 
     def robot_joints_at(self, t_s: float) -> NDArray[np.float64]:
@@ -246,7 +255,7 @@ class SimWorld:
     def truth_at(self, t_s: float) -> GroundTruth:
         """Exact geometry of robot, people and objects at ``t_s`` (no labels)."""
         q = self.robot_joints_at(t_s)
-        robot = kinematics.link_capsules(self.arm, q)
+        robot = self.robot.link_capsules(q)
         people = {p.spec.name: p.capsules_at(t_s, robot) for p in self.people}
         objects = {}
         for track in self.object_tracks:
