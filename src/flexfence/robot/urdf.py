@@ -25,6 +25,7 @@ Metres, radians.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 import xml.etree.ElementTree as ET
@@ -48,7 +49,11 @@ _MOVING_TYPES = ("revolute", "continuous", "prismatic")
 _RADIUS_STEPS = 24
 # The search only makes a capsule smaller (it holds every ball whatever it finds): a few
 # hundred steps bring it within a millimetre of its best.
-_NELDER_MEAD = {"xatol": 1e-6, "fatol": 1e-12, "maxfev": 600}
+_NELDER_MEAD = {"xatol": 1e-6, "fatol": 1e-12, "maxfev": 400}
+# Nelder-Mead starts from the best this many of the candidate lines.
+_STARTS = 3
+# Candidate directions tried besides the principal axes and the frame's axes.
+_DIRECTIONS = 64
 
 
 #: A URDF has no acceleration limits; the simulated controller and the scripted routines
@@ -78,7 +83,11 @@ class LocalCapsule:
 
 
 def _capsule_on_line(
-    centres: FloatArray, radii: FloatArray, origin: FloatArray, axis: FloatArray
+    centres: FloatArray,
+    radii: FloatArray,
+    origin: FloatArray,
+    axis: FloatArray,
+    fine: bool = True,
 ) -> LocalCapsule:
     """The smallest-volume capsule on the line ``origin + t axis`` holding every ball.
 
@@ -92,15 +101,29 @@ def _capsule_on_line(
     d = np.linalg.norm(rel - t[:, None] * axis, axis=1)
     r_min = float(np.max(d + radii))
     span = float(np.ptp(t)) + 2.0 * float(np.max(radii))
-    R = r_min + span * np.arange(_RADIUS_STEPS + 1) / (2.0 * _RADIUS_STEPS)  # (K,)
+    step = span / (2.0 * _RADIUS_STEPS)
+    R = r_min + step * np.arange(_RADIUS_STEPS + 1)  # (K,) a coarse grid, then a fine one
+    volume, t0, t1 = _volumes(t, d, radii, R)
+    k = int(np.argmin(volume))
+    if not fine:  # the search's coarse grid; the final capsule takes the fine one too
+        return LocalCapsule(origin + t0[k] * axis, origin + t1[k] * axis, float(R[k]))
+    R = np.maximum(r_min, R[k] + step * np.linspace(-1.0, 1.0, 2 * _RADIUS_STEPS + 1))
+    volume, t0, t1 = _volumes(t, d, radii, R)
+    k = int(np.argmin(volume))
+    return LocalCapsule(origin + t0[k] * axis, origin + t1[k] * axis, float(R[k]))
+
+
+def _volumes(
+    t: FloatArray, d: FloatArray, radii: FloatArray, R: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per radius ``R`` (K,): the capsule's volume (m^3) and its segment ``t0``, ``t1``
+    (K,) along the line, for balls at axial ``t`` and distance ``d`` (N,) from it."""
     h = np.sqrt(np.maximum((R[:, None] - radii) ** 2 - d**2, 0.0))  # (K, N)
     t0, t1 = np.min(t + h, axis=1), np.max(t - h, axis=1)
     # Where t0 > t1 every ball fits a sphere on the line: centre it in the free range.
     mid = 0.5 * (t0 + t1)
     t0, t1 = np.where(t0 > t1, mid, t0), np.where(t0 > t1, mid, t1)
-    volume = math.pi * R * R * (t1 - t0) + 4.0 / 3.0 * math.pi * R**3
-    k = int(np.argmin(volume))
-    return LocalCapsule(origin + t0[k] * axis, origin + t1[k] * axis, float(R[k]))
+    return math.pi * R * R * (t1 - t0) + 4.0 / 3.0 * math.pi * R**3, t0, t1
 
 
 def _unit(v: FloatArray) -> FloatArray:
@@ -138,35 +161,17 @@ def fit_capsule(centres: ArrayLike, radii: ArrayLike | None = None) -> LocalCaps
     if len(c) == 1:
         return LocalCapsule(c[0].copy(), c[0].copy(), float(r[0]))
     _, _, vt = np.linalg.svd(c - centroid, full_matrices=False)
-    candidates = [*vt, *np.eye(3)]
-    best = min(
-        (_capsule_on_line(c, r, centroid, _unit(np.asarray(a))) for a in candidates),
+    directions = [*vt, *np.eye(3), *_hemisphere(_DIRECTIONS)]
+    starts = sorted(
+        (_capsule_on_line(c, r, _centred(c, r, centroid, a), a, fine=False) for a in directions),
         key=LocalCapsule.volume_m3,
     )
-    along = best.b_m - best.a_m
-    axis0 = _unit(along) if np.linalg.norm(along) > 0.0 else _unit(vt[0])
-    # Refine: direction (two angles) and the line's offset in its normal plane (two).
-    polar0 = math.acos(max(-1.0, min(1.0, float(axis0[2]))))
-    azimuth0 = math.atan2(float(axis0[1]), float(axis0[0]))
-    ref = np.array([polar0, azimuth0])
     scale = float(np.max(np.linalg.norm(c - centroid, axis=1))) or 1.0
-
-    def line(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        axis = _axis_of(ref + x[:2])
-        helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
-        u = _unit(np.cross(axis, helper))
-        v = np.cross(axis, u)
-        return centroid + scale * (x[2] * u + x[3] * v), axis
-
-    def volume(x: FloatArray) -> float:
-        return _capsule_on_line(c, r, *line(x)).volume_m3()
-
-    x0 = np.zeros(4)
-    found = minimize(
-        volume, x0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-12, "maxfev": 600}
+    # The volume has local minima over the line: refine the best few starts, keep the best.
+    cap = min(
+        (_refine(c, r, centroid, scale, start) for start in starts[:_STARTS]),
+        key=LocalCapsule.volume_m3,
     )
-    refined = _capsule_on_line(c, r, *line(np.asarray(found.x)))
-    cap = refined if refined.volume_m3() < best.volume_m3() else best
     # Orient the segment from the end nearer the first ball (a capsule written as its two
     # end spheres and a cylinder reads back with its ends in the written order).
     if np.linalg.norm(cap.a_m - first) > np.linalg.norm(cap.b_m - first):
@@ -174,14 +179,68 @@ def fit_capsule(centres: ArrayLike, radii: ArrayLike | None = None) -> LocalCaps
     return cap
 
 
+def _hemisphere(n: int) -> list[FloatArray]:
+    """``n`` unit vectors spread evenly over the upper hemisphere (a Fibonacci lattice)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - k / n
+    azimuth = math.pi * (3.0 - math.sqrt(5.0)) * k
+    rho = np.sqrt(1.0 - z * z)
+    return list(np.stack([rho * np.cos(azimuth), rho * np.sin(azimuth), z], axis=1))
+
+
+def _centred(c: FloatArray, r: FloatArray, centroid: FloatArray, axis: FloatArray) -> FloatArray:
+    """A point of the line along ``axis`` through the middle of the balls' extent across it."""
+    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    u = _unit(np.cross(axis, helper))
+    v = np.cross(axis, u)
+    pu, pv = (c - centroid) @ u, (c - centroid) @ v
+    mid_u = 0.5 * (float(np.max(pu + r)) + float(np.min(pu - r)))
+    mid_v = 0.5 * (float(np.max(pv + r)) + float(np.min(pv - r)))
+    return np.asarray(centroid + mid_u * u + mid_v * v, dtype=np.float64)
+
+
+def _refine(
+    c: FloatArray, r: FloatArray, centroid: FloatArray, scale: float, start: LocalCapsule
+) -> LocalCapsule:
+    """``start`` improved by Nelder-Mead over its line's direction (two angles) and offset
+    in the line's normal plane (two, in units of ``scale`` metres); never worse."""
+    along = start.b_m - start.a_m
+    if not np.linalg.norm(along) > 0.0:
+        return start
+    axis0 = _unit(along)
+    ref = np.array(
+        [
+            math.acos(max(-1.0, min(1.0, float(axis0[2])))),
+            math.atan2(float(axis0[1]), float(axis0[0])),
+        ]
+    )
+    # The start's line passes its own segment; measure the offset from there.
+    base = start.a_m + float((centroid - start.a_m) @ axis0) * axis0
+
+    def line(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        axis = _axis_of(ref + x[:2])
+        helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+        u = _unit(np.cross(axis, helper))
+        v = np.cross(axis, u)
+        return base + scale * (x[2] * u + x[3] * v), axis
+
+    def volume(x: FloatArray) -> float:
+        return _capsule_on_line(c, r, *line(x), fine=False).volume_m3()
+
+    found = minimize(volume, np.zeros(4), method="Nelder-Mead", options=_NELDER_MEAD)
+    refined = _capsule_on_line(c, r, *line(np.asarray(found.x)))
+    return refined if refined.volume_m3() < start.volume_m3() else start
+
+
 def _hull_balls(centres: FloatArray, radii: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """The balls with only the convex-hull vertices of the points (radius 0) kept.
+    """The balls with only the convex-hull vertices of the points (radius 0) kept, in
+    their order (the first ball stays first).
 
     A capsule is convex: it holds a set of points if and only if it holds their hull's
     vertices, so the fit needs no others (a mesh's thousands of vertices become hundreds).
     """
-    points = radii == 0.0
-    if np.count_nonzero(points) < 5:
+    points = np.flatnonzero(radii == 0.0)
+    if len(points) < 5:
         return centres, radii
     from scipy.spatial import ConvexHull, QhullError
 
@@ -189,19 +248,10 @@ def _hull_balls(centres: FloatArray, radii: FloatArray) -> tuple[FloatArray, Flo
         hull = ConvexHull(centres[points])
     except QhullError:  # flat or degenerate: keep every point
         return centres, radii
-    kept = centres[points][hull.vertices]
-    first = [centres[0]] if points[0] else []
-    balls = (
-        np.vstack([*first, kept, centres[~points]])
-        if first
-        else np.vstack([centres[~points][:1], kept, centres[~points][1:]])
-    )
-    ball_radii = np.concatenate(
-        [np.zeros(1 + len(kept)), radii[~points]]
-        if first
-        else [radii[~points][:1], np.zeros(len(kept)), radii[~points][1:]]
-    )
-    return balls, ball_radii
+    keep = radii > 0.0
+    keep[points[hull.vertices]] = True
+    keep[0] = True
+    return centres[keep], radii[keep]
 
 
 # --------------------------------------------------------------------------- geometry
@@ -340,7 +390,6 @@ class UrdfDescription:
         for j in self._joints:
             moved[j.child] = moved[j.parent] or j.index >= 0
         self._moved = moved
-        self._fixed_poses = self.link_poses(np.zeros(len(self._order)))
 
     # ------------------------------------------------------------------ loading
 
@@ -357,11 +406,17 @@ class UrdfDescription:
             Missing or unreadable file or mesh, an unknown or missing joint name, a
             mimic or floating joint, no collision geometry at all.
         """
-        import yourdfpy
-
         path = Path(path)
         if not path.is_file():
             raise UrdfError(f"{path}: URDF file not found")
+        stat = path.stat()
+        # Fitting the capsules takes a while; the same file loaded again reuses them.
+        return _load_cached(str(path), stat.st_mtime_ns, stat.st_size, tuple(joints), tcp_link)
+
+    @classmethod
+    def _load(cls, path: Path, joints: Sequence[str], tcp_link: str | None) -> UrdfDescription:
+        import yourdfpy
+
         try:
             urdf = yourdfpy.URDF.load(
                 str(path),
@@ -423,9 +478,9 @@ class UrdfDescription:
                 lo = getattr(limit, "lower", None)
                 hi = getattr(limit, "upper", None)
                 v = getattr(limit, "velocity", None)
-                if kind == "continuous" or lo is None or hi is None or lo >= hi:
-                    lo, hi = (-2 * math.pi, 2 * math.pi) if kind != "prismatic" else (lo, hi)
-                if lo is None or hi is None or v is None or not v > 0:
+                if kind == "continuous":  # no position limits: one turn either way
+                    lo, hi = -2.0 * math.pi, 2.0 * math.pi
+                if lo is None or hi is None or not lo < hi or v is None or not v > 0:
                     raise UrdfError(
                         f"{path}: joint {j.name!r} needs a <limit> with lower < upper and a "
                         "positive velocity"
@@ -516,6 +571,14 @@ class UrdfDescription:
             R, p = T[:3, :3], T[:3, 3]
             out.append(Capsule(R @ cap.a_m + p, R @ cap.b_m + p, cap.radius_m, name))
         return out
+
+
+@functools.lru_cache(maxsize=8)
+def _load_cached(
+    path: str, mtime_ns: int, size: int, joints: tuple[str, ...], tcp_link: str | None
+) -> UrdfDescription:
+    """:meth:`UrdfDescription._load`, once per file version (``mtime_ns``, ``size``)."""
+    return UrdfDescription._load(Path(path), joints, tcp_link)
 
 
 # --------------------------------------------------------------------------- thesis arm
