@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -77,3 +79,23 @@ def test_commands_on_the_thesis_arm_refuse_a_urdf_model() -> None:
     require_thesis_arm("thesis", "flexfence run")
     with pytest.raises(ConfigError, match=r"robot.model = 'arm.urdf': flexfence run runs"):
         require_thesis_arm("arm.urdf", "flexfence run")
+
+
+@pytest.mark.parametrize(
+    "args", [["run", "--seconds", "1", "--headless"], ["coverage"], ["calibrate"]]
+)
+def test_cli_commands_on_the_thesis_arm_exit_2_on_a_urdf_model(
+    tmp_path: Path, args: list[str]
+) -> None:
+    config = tmp_path / "cell.toml"
+    config.write_text(f'[robot]\nmodel = "{PEDESTAL}"\n')
+    result = subprocess.run(
+        [sys.executable, "-m", "flexfence.cli", *args, "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert result.returncode == 2, result.stderr
+    assert "runs the thesis's arm only" in result.stderr
+    assert "Traceback" not in result.stderr
