@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -698,12 +699,22 @@ def run(
     record_to: Annotated[
         Path | None,
         typer.Option(
-            "--record", help="Record frames, results, robot states, commands, events to MCAP."
+            "--record",
+            help="Record frames, results, robot states, commands, events and the cell in 3-D "
+            "to MCAP (docs/recording-format.md).",
+        ),
+    ] = None,
+    foxglove: Annotated[
+        int | None,
+        typer.Option(
+            "--foxglove",
+            metavar="PORT",
+            help="Stream the recording's topics live to Foxglove over WebSocket on this port "
+            "of 127.0.0.1 (0: any free port).",
         ),
     ] = None,
 ) -> None:
     """Run the fence live: simulated cell, controller over TCP, camera, perception, planner."""
-    import threading
 
     from flexfence.runtime.components import PLANNER_MODES
     from flexfence.runtime.exchange import Exchange
@@ -716,6 +727,8 @@ def run(
         raise ConfigError(f"--mode must be one of {', '.join(PLANNER_MODES)}; got {mode!r}")
     if seconds is not None and seconds <= 0:
         raise ConfigError(f"--seconds must be positive, got {seconds}")
+    if foxglove is not None and not 0 <= foxglove < 65536:
+        raise ConfigError(f"--foxglove must be a port 0..65535, got {foxglove}")
     address = parse_host_port(robot) if robot is not None else None
     spec = (
         load_scenario_file(scenario_file)
@@ -741,34 +754,45 @@ def run(
     )
     for note in data.notes:
         typer.echo(note, err=True)
-    recorder = None
-    if record_to is not None:
-        from flexfence.sensors.mcap_recording import McapRecorder
-
-        recorder = McapRecorder(record_to).open()
-    live = LiveRun(
-        cfg,
-        spec,
-        seed=run_seed,
-        mode=run_mode,
-        data=data,
-        robot=address,
-        exchange=exchange,
-        clock=clock,
-        recorder=recorder,
-    )
-    done = threading.Event()
+    recorder = _run_recorder(record_to, foxglove, cfg, data, clock)
+    previous_sigterm = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        live = LiveRun(
+            cfg,
+            spec,
+            seed=run_seed,
+            mode=run_mode,
+            data=data,
+            robot=address,
+            exchange=exchange,
+            clock=clock,
+            recorder=recorder,
+        )
+    except BaseException:
+        signal.signal(signal.SIGTERM, previous_sigterm)
+        if recorder is not None:
+            recorder.close()
+        raise
     try:
         live.start()
         if headless:
-            done.wait(seconds)
+            live.wait(seconds)
         else:
             _live_status(live, seconds)
+    except _Terminated:
+        typer.echo("\nSIGTERM: stopping the robot, then everything else", err=True)
     except KeyboardInterrupt:
         typer.echo("\nCtrl-C: stopping the robot, then everything else", err=True)
     finally:
+        # A second SIGTERM must not cut the orderly stop short (SIGKILL still ends it).
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         live.stop()
+        signal.signal(signal.SIGTERM, previous_sigterm)
     summary = live.summary()
+    failure = live.failure
+    if recorder is not None and recorder.error is not None and failure is None:
+        failure = str(recorder.error)  # finishing the file failed (the disk filled at the end)
+        summary["record_error"] = failure
     summary["progress_relative_to_empty"] = _relative_to_empty(summary, cfg, spec, run_seed)
     if record_to is not None:
         summary["record"] = str(record_to)
@@ -777,6 +801,49 @@ def run(
         typer.echo(json.dumps(summary, sort_keys=True))
     else:
         _print_run_summary(summary)
+    if failure is not None:
+        typer.echo(f"error: the run ended with a protective stop: {failure}", err=True)
+        raise typer.Exit(1)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM (a service manager's stop, ``kill``): the same orderly stop as Ctrl-C."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise _Terminated()
+
+
+def _run_recorder(record_to: Path | None, port: int | None, cfg: Any, data: Any, clock: Any) -> Any:
+    """The recorder of ``flexfence run``: the MCAP file, the live Foxglove stream, or both
+    (one recorder makes every message once for both); None for neither."""
+    if record_to is None and port is None:
+        return None
+    import time
+
+    from flexfence.sensors.foxglove import CellScene, FoxgloveServer
+    from flexfence.sensors.mcap_recording import McapRecorder, RecordingError
+
+    scene = CellScene.of(cfg, {c.camera_id: c.T_robot_camera for c in data.calibrations})
+    mirrors = []
+    if port is not None:
+        try:
+            server = FoxgloveServer(port=port)
+        except OSError as exc:
+            raise ConfigError(f"--foxglove {port}: {exc}") from None
+        typer.echo(f"Foxglove live stream at {server.url}", err=True)
+        mirrors.append(server)
+    recorder = McapRecorder(
+        record_to,
+        epoch_offset_s=time.time() - clock.now(),  # log times on the UNIX epoch
+        scene=scene,
+        mirrors=mirrors,
+    )
+    try:
+        return recorder.open()
+    except RecordingError as exc:
+        recorder.close()
+        raise ConfigError(f"--record {record_to}: {exc.strerror}") from None
 
 
 def _relative_to_empty(summary: dict[str, Any], cfg: Any, spec: Any, seed: int) -> float | None:
@@ -899,7 +966,7 @@ def _live_status(live: Any, seconds: float | None, keys: _Keys | None = None) ->
         Live(Text(""), console=console, refresh_per_second=8, transient=False) as view,
     ):
         hint = f" | {RESET_KEY}: operator reset" if reader.interactive else ""
-        while end is None or time.monotonic() < end:
+        while (end is None or time.monotonic() < end) and getattr(live, "failure", None) is None:
             line = _status_line(live.status())
             if time.monotonic() < message_until:
                 line = f"{line} | {message}"

@@ -233,7 +233,10 @@ def test_encode_value_round_trips_every_kind() -> None:
     back = decode_value(json.loads(json.dumps(encode_value(value), allow_nan=False)))
     for key in ("a", "b", "c"):
         _assert_same(value[key], back[key], key)
-    assert np.isnan(back["d"]) and back["e"] == [1, 2] and back["f"] is None and back["g"] == 2.5
+    # JSON's NaN is null: a NaN number outside an array reads back as None (read_mcap
+    # restores the NaN of a result's fields, which the message lists).
+    assert back["d"] is None and back["e"] == [1, 2] and back["f"] is None and back["g"] == 2.5
+    assert encode_value(value)["b"]["values"] == [None, "inf", -1.0]
 
 
 def test_recorder_refuses_what_it_cannot_replay(tmp_path: Path) -> None:
@@ -263,8 +266,10 @@ def test_malformed_files_are_data_file_errors(tmp_path: Path) -> None:
             rec.write_frame(frame, world.cameras[0].model)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    with pytest.raises(DataFileError, match=r"cut\.mcap"):
-        read_mcap(cut)
+    # Cut before its first chunk ended: nothing of it is readable, said with the file's name.
+    assert read_mcap(cut).truncated and not read_mcap(cut).frames
+    with pytest.raises(DataFileError, match=r"cut\.mcap: no camera"):
+        read_mcap_recording(cut)
     with pytest.raises(DataFileError, match="no camera 'camX'; cameras: cam0"):
         read_mcap_recording(good, "camX")
 

@@ -339,6 +339,15 @@ class LiveRun:
         self.started_s = self.clock.now()
         self.runtime.start()
 
+    @property
+    def failure(self) -> str | None:
+        """Why the run cannot go on (the recording failed), or None."""
+        return self.runtime.record_error if self.runtime.record_failed.is_set() else None
+
+    def wait(self, seconds: float | None) -> None:
+        """Wait ``seconds`` (None: for ever) or until :attr:`failure`."""
+        self.runtime.record_failed.wait(seconds)
+
     def stop(self) -> None:
         """Robot first (an acknowledged stop), then the stages, the link, the controller."""
         if self._stopped.is_set():
@@ -410,4 +419,5 @@ class LiveRun:
             "reaction_ms": timing["reaction_ms"],
             "system_reaction_ms": timing["system_reaction_ms"],
             "realtime_priority": self.runtime.realtime_priority,
+            "record_error": self.runtime.record_error,
         }

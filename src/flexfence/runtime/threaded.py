@@ -11,7 +11,9 @@ threads of their own:
 * **link** -- the :class:`~flexfence.runtime.control_loop.ControlLoop`: polls the
   controller every robot cycle and forwards each command the moment it arrives;
   its cycle runs the frame watchdog;
-* **recorder** (optional) -- writes every product it is subscribed to.
+* **recorder** (optional) -- writes every product it is subscribed to; a write that
+  fails (a full disk) is the fault ``recorder``: the robot stops, the recording ends
+  there and :attr:`Runtime.record_failed` is set.
 
 No stage sleeps on a timer waiting for another's output: each waits on its
 input's arrival. By default (``threads="pipeline"``) perception and planner run
@@ -218,6 +220,9 @@ class Runtime:
         self._shutting_down = False
         self._switch_interval_s = sys.getswitchinterval()
         self.record_errors = 0
+        self.record_error: str | None = None
+        self.record_failed = threading.Event()
+        """Set when a write of the recorder failed (:attr:`record_error` says why)."""
 
     def _died(self, name: str, exc: BaseException) -> None:
         self.fence.supervisor.raise_fault(
@@ -437,13 +442,20 @@ class Runtime:
                 self._record_cond.wait_for(lambda: bool(self._records) or stop.is_set())
                 batch, self._records = self._records, []
             for entry in batch:
+                if self.record_failed.is_set():
+                    break  # the recording ended at its failure: nothing more is written
                 try:
                     writers[entry.name](entry)
-                except Exception:
-                    # The recording is a record, not a safeguard: the fence keeps running.
+                except Exception as exc:
+                    # A recording asked for and not kept is a fault, not a note in a log:
+                    # the robot stops with the reason and the run can end with it.
                     self.record_errors += 1
-                    if self.record_errors == 1:
-                        log.exception("recorder failed writing %s", entry.name)
+                    self.record_error = f"recording failed writing {entry.name}: {exc}"
+                    log.error("%s", self.record_error)
+                    self.fence.supervisor.raise_fault(
+                        "recorder", self.record_error, self.fence.clock.now()
+                    )
+                    self.record_failed.set()
             if stop.is_set():
                 break
 

@@ -25,16 +25,19 @@ of one camera as a :class:`~flexfence.sensors.recording.Recording`) and
 from __future__ import annotations
 
 import base64
+import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import IO, TYPE_CHECKING, Any, Literal
+from typing import IO, TYPE_CHECKING, Any, Literal, NoReturn, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +47,7 @@ from flexfence.frames import CameraModel, Frame
 from flexfence.planning.command import Command
 from flexfence.robot.state import RobotState
 from flexfence.sensors.base import FrameSource
+from flexfence.sensors.foxglove import BASE, SCENE_TOPIC, TF_TOPIC, CellScene, point_cloud
 from flexfence.sensors.recording import Recording
 
 if TYPE_CHECKING:
@@ -68,7 +72,10 @@ _TIME = {
         "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
     },
 }
-_NUMBER = {"type": ["number", "string"], "description": "a number; 'nan', 'inf', '-inf' as text"}
+_NUMBER = {
+    "type": ["number", "string", "null"],
+    "description": "a number; NaN as null, infinities as the text 'inf', '-inf'",
+}
 _ARRAY = {
     "type": "object",
     "description": "an array: dtype (numpy, with byte order), shape, and values or base64 bytes",
@@ -207,27 +214,41 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     },
 }
 
+
+@functools.cache
+def _schema_bytes(name: str) -> bytes:
+    return json.dumps(SCHEMAS[name]).encode()
+
+
 # --- value encoding --------------------------------------------------------------------
 
 
-def _num(value: float) -> float | str:
+def _num(value: float) -> float | str | None:
+    """JSON has no NaN nor infinities: NaN is ``null``, infinities ``"inf"``, ``"-inf"``."""
     value = float(value)
     if math.isfinite(value):
         return value
-    return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
 
 
 def _unnum(value: Any) -> Any:
+    # "nan" as text: recordings written before NaN became null.
     if isinstance(value, str) and value in ("nan", "inf", "-inf"):
         return float(value)
     return value
 
 
+def _float(value: Any) -> float:
+    """A number field: ``null`` is NaN."""
+    return math.nan if value is None else float(_unnum(value))
+
+
 def encode_value(value: Any) -> Any:
-    """A JSON-able form of a result field: arrays keep dtype and shape; NaN and inf as text.
+    """A JSON-able form of a result field: arrays keep dtype and shape; NaN as null,
+    infinities as text.
 
     >>> encode_value(np.array([1.5, np.nan], np.float32))
-    {'dtype': '<f4', 'shape': [2], 'values': [1.5, 'nan']}
+    {'dtype': '<f4', 'shape': [2], 'values': [1.5, None]}
     >>> decode_value(encode_value(np.eye(5)))[4, 4]
     np.float64(1.0)
     """
@@ -258,7 +279,9 @@ def encode_value(value: Any) -> Any:
 
 
 def decode_value(value: Any) -> Any:
-    """The inverse of :func:`encode_value` (tuples come back as lists)."""
+    """The inverse of :func:`encode_value` (tuples come back as lists; a NaN number outside
+    an array, written as null, comes back as None: :func:`read_mcap` restores the NaN
+    of the results' float fields)."""
     if isinstance(value, dict):
         if "dtype" in value and "shape" in value and ("values" in value or "base64" in value):
             dtype = np.dtype(value["dtype"])
@@ -354,25 +377,51 @@ def _calibration_message(camera: CameraModel, t_s: float) -> dict[str, Any]:
     }
 
 
-def _list(array: NDArray[np.floating]) -> list[float | str]:
+def _list(array: NDArray[np.floating]) -> list[float | str | None]:
     return [_num(v) for v in np.asarray(array, dtype=np.float64).reshape(-1)]
 
 
 # --- the recorder --------------------------------------------------------------------------
 
 
+class RecordingError(OSError):
+    """The recording could not be written (a full disk, a lost device): the file holds what
+    was written up to the last flush."""
+
+
+class MessageSink(Protocol):
+    """Where a recorder's messages go besides its file (:class:`~flexfence.sensors.foxglove.
+    FoxgloveServer`): each message already encoded, with its schema."""
+
+    def wants(self, topic: str) -> bool: ...
+    def write(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_encoding: str,
+        schema_data: bytes,
+        message_encoding: str,
+        log_time_ns: int,
+        data: bytes,
+    ) -> None: ...
+    def close(self) -> None: ...
+
+
 class McapRecorder:
     """Write one run to an MCAP file; topics and schemas in docs/recording-format.md.
 
     Opening the file is :meth:`open` (called by ``with`` and by the first write);
-    :meth:`close` finishes it (summary and index). The file is written in place:
-    a run that dies before :meth:`close` leaves a file without its summary, which
-    :func:`read_mcap` refuses (:class:`DataFileError`). Times must be non-negative
-    seconds (the runtime's clock).
+    :meth:`close` finishes it (summary and index). The file is written in place and
+    flushed every ``flush_interval_s`` (a chunk closed and handed to the system), so a
+    run that dies before :meth:`close` leaves a file that :func:`read_mcap` reads up to
+    its last flush. A write the system refuses (a full disk) raises
+    :class:`RecordingError`, and so does every later write; :attr:`error` keeps it and
+    :meth:`close` then leaves the file as it is. Times must be non-negative seconds (the
+    runtime's clock).
 
     Parameters
     ----------
-    path: the ``.mcap`` file to write.
+    path: the ``.mcap`` file to write; None writes no file, only to ``mirrors``.
     compression: "zstd" (default), "lz4" or "none".
     cameras: the models of the cameras whose frames will come; written when the file
         is opened, so ``write_frame(frame)`` needs no model. A camera not given here
@@ -380,31 +429,58 @@ class McapRecorder:
     viewer_images: also write each frame's distance in millimetres as 16UC1
         (``/{camera_id}/distance_mm``) for viewers, which show 32FC1 as
         brightness 0..1; replay never reads it.
+    epoch_offset_s: added to the runtime's times for the messages' log times and
+        Foxglove ``timestamp`` fields: ``time.time() - clock.now()`` makes them UNIX epoch
+        (wall-clock) times; the exact seconds fields (``t_s``, ``timestamp_s``) stay on the
+        runtime's clock. Kept in the ``flexfence.clock`` metadata record.
+    flush_interval_s: longest time between two flushes of the file (wall seconds).
+    scene: the cell for Foxglove's 3-D topics (:class:`~flexfence.sensors.foxglove.
+        CellScene`): transforms, object points and the scene; None writes none of them.
+    mirrors: sinks that get every message too (a live stream).
 
     Writes from several threads are serialised by a lock.
     """
 
     def __init__(
         self,
-        path: str | Path,
+        path: str | Path | None,
         compression: str = "zstd",
         viewer_images: bool = True,
         cameras: Sequence[CameraModel] = (),
+        *,
+        epoch_offset_s: float = 0.0,
+        flush_interval_s: float = 0.5,
+        scene: CellScene | None = None,
+        mirrors: Sequence[MessageSink] = (),
     ) -> None:
         if compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"compression must be zstd, lz4 or none, got {compression!r}")
-        self.path = Path(path)
+        if not math.isfinite(epoch_offset_s) or epoch_offset_s < 0:
+            raise ValueError(f"epoch_offset_s must be a non-negative number, got {epoch_offset_s}")
+        if not flush_interval_s > 0:
+            raise ValueError(f"flush_interval_s must be positive, got {flush_interval_s}")
+        self.path = None if path is None else Path(path)
         self.compression = compression
         self.viewer_images = viewer_images
+        self.epoch_offset_s = float(epoch_offset_s)
+        self.flush_interval_s = float(flush_interval_s)
+        self.scene = scene
+        self.mirrors = tuple(mirrors)
+        self.error: RecordingError | None = None
+        self._mirror_errors = 0
         self._lock = threading.RLock()
         self._initial_cameras = tuple(cameras)
         self._stream: IO[bytes] | None = None
         self._writer: Any = None
+        self._opened = False
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._cameras: dict[str, CameraModel] = {}
         self._sequence: dict[int, int] = {}
         self._last_t_s = 0.0
+        self._last_flush_s = time.monotonic()
+        self._last_q_rad: NDArray[np.float64] | None = None
+        self._last_numbers: dict[str, float] = {}
         self._closed = False
 
     # lifecycle
@@ -416,38 +492,84 @@ class McapRecorder:
     def _open(self) -> McapRecorder:
         if self._closed:
             raise ValueError(f"{self.path}: recorder is closed")
-        if self._writer is not None:
+        if self._opened:
             return self
-        from mcap.writer import CompressionType, Writer
+        self._opened = True
+        if self.path is not None:
+            from mcap.writer import CompressionType, Writer
 
-        import flexfence
+            import flexfence
 
-        kind = {
-            "zstd": CompressionType.ZSTD,
-            "lz4": CompressionType.LZ4,
-            "none": CompressionType.NONE,
-        }[self.compression]
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = open(self.path, "wb")
-        self._writer = Writer(self._stream, compression=kind)
-        self._writer.start(profile="", library=f"flexfence {flexfence.__version__}")
-        self._writer.add_metadata("flexfence", {"format": FORMAT})
+            kind = {
+                "zstd": CompressionType.ZSTD,
+                "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE,
+            }[self.compression]
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._stream = open(self.path, "wb")
+            except OSError as exc:
+                self._fail(exc)
+            self._writer = Writer(self._stream, compression=kind)
+            with self._file_errors():
+                self._writer.start(profile="", library=f"flexfence {flexfence.__version__}")
+                self._writer.add_metadata("flexfence", {"format": FORMAT})
+                self._writer.add_metadata(
+                    "flexfence.clock", {"epoch_offset_s": repr(self.epoch_offset_s)}
+                )
         for camera in self._initial_cameras:
             self.write_camera(camera, 0.0)
         return self
 
+    def _fail(self, exc: BaseException) -> NoReturn:
+        """The file cannot be written on: keep the error, let go of the file."""
+        if self.error is None:
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            self.error = RecordingError(
+                exc.errno if isinstance(exc, OSError) else None,
+                f"{self.path}: recording failed: {reason}",
+            )
+            stream, self._stream, self._writer = self._stream, None, None
+            if stream is not None:
+                try:
+                    stream.close()  # its buffer cannot be written either: dropped
+                except OSError:
+                    pass
+        raise self.error from exc
+
+    @contextlib.contextmanager
+    def _file_errors(self) -> Iterator[None]:
+        try:
+            yield
+        except OSError as exc:
+            self._fail(exc)
+
+    def flush(self) -> None:
+        """Close the current chunk and hand the file's bytes to the system."""
+        with self._lock:
+            if self._writer is not None:
+                with self._file_errors():
+                    self._writer.flush()
+                self._last_flush_s = time.monotonic()
+
     def close(self) -> None:
-        """Finish the file (summary, indexes); idempotent."""
+        """Finish the file (summary, indexes) and the mirrors; idempotent. After a failed
+        write the file is left as it is (readable up to its last flush)."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-            if self._writer is not None:
-                try:
+            for mirror in self.mirrors:
+                mirror.close()
+            if self._writer is None:
+                return
+            try:
+                with self._file_errors():
                     self._writer.finish()
-                finally:
                     assert self._stream is not None
                     self._stream.close()
+            except RecordingError:
+                log.error("%s", self.error)
 
     def __enter__(self) -> McapRecorder:
         return self.open()
@@ -461,33 +583,80 @@ class McapRecorder:
         self.close()
 
     # plumbing
-    def _channel(self, topic: str, schema: str) -> int:
-        self.open()
+    def _wants(self, topic: str) -> bool:
+        """Someone takes ``topic``: the file, or a mirror's client."""
+        return self.path is not None or any(m.wants(topic) for m in self.mirrors)
+
+    def _channel(self, topic: str, schema: str, encoding: str, schema_data: bytes) -> int:
         if topic not in self._channels:
             if schema not in self._schemas:
-                data = json.dumps(SCHEMAS[schema]).encode()
                 self._schemas[schema] = self._writer.register_schema(
-                    name=schema, encoding="jsonschema", data=data
+                    name=schema,
+                    encoding="jsonschema" if encoding == "json" else encoding,
+                    data=schema_data,
                 )
             self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=self._schemas[schema]
+                topic=topic, message_encoding=encoding, schema_id=self._schemas[schema]
             )
         return self._channels[topic]
 
     def _write(self, topic: str, schema: str, t_s: float, message: dict[str, Any]) -> None:
-        ns = _ns(t_s)
         data = json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
+        self._emit(topic, schema, "json", _schema_bytes(schema), t_s, data)
+
+    def _write_foxglove(self, topic: str, t_s: float, message: Any) -> None:
+        """A ``foxglove.messages`` message in its protobuf encoding, Foxglove's own schema."""
+        schema = type(message).get_schema()
+        self._emit(topic, schema.name, schema.encoding, schema.data, t_s, message.encode())
+
+    def _emit(
+        self, topic: str, schema: str, encoding: str, schema_data: bytes, t_s: float, data: bytes
+    ) -> None:
+        ns = _ns(t_s + self.epoch_offset_s)
+        _ns(t_s)  # the runtime's times are non-negative too
         with self._lock:
-            channel = self._channel(topic, schema)
-            seq = self._sequence.get(channel, 0)
-            self._sequence[channel] = seq + 1
-            self._writer.add_message(channel, log_time=ns, data=data, publish_time=ns, sequence=seq)
+            self._open()
+            if self.error is not None:
+                raise self.error
+            if self._writer is not None:
+                with self._file_errors():
+                    channel = self._channel(topic, schema, encoding, schema_data)
+                    seq = self._sequence.get(channel, 0)
+                    self._sequence[channel] = seq + 1
+                    self._writer.add_message(
+                        channel, log_time=ns, data=data, publish_time=ns, sequence=seq
+                    )
+                    if time.monotonic() - self._last_flush_s >= self.flush_interval_s:
+                        self._writer.flush()
+                        self._last_flush_s = time.monotonic()
             self._last_t_s = max(self._last_t_s, t_s)
+            schema_encoding = "jsonschema" if encoding == "json" else encoding
+            for mirror in self.mirrors:
+                try:
+                    mirror.write(topic, schema, schema_encoding, schema_data, encoding, ns, data)
+                except Exception:  # a viewer's stream is no record: the file goes on
+                    self._mirror_errors += 1
+                    if self._mirror_errors == 1:
+                        log.exception("live stream failed publishing %s", topic)
+
+    def _image(
+        self, camera_id: str, t_s: float, seq: int, array: NDArray[np.generic], encoding: str
+    ) -> dict[str, Any]:
+        """A ``foxglove.RawImage`` message: its ``timestamp`` on the epoch, ``timestamp_s`` on
+        the runtime's clock."""
+        message = _image(camera_id, t_s, seq, array, encoding)
+        message["timestamp"] = _stamp(t_s + self.epoch_offset_s)
+        return message
 
     def write_metadata(self, name: str, values: Mapping[str, str]) -> None:
         """A metadata record (string to string), e.g. the scenario's name and seed."""
-        self.open()
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        with self._lock:
+            self._open()
+            if self.error is not None:
+                raise self.error
+            if self._writer is not None:
+                with self._file_errors():
+                    self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
 
     # the API
     def write_camera(self, camera: CameraModel, t_s: float = 0.0) -> None:
@@ -498,7 +667,7 @@ class McapRecorder:
             f"/{cid}/calibration",
             "foxglove.CameraCalibration",
             t_s,
-            _calibration_message(camera, t_s),
+            _calibration_message(camera, t_s + self.epoch_offset_s),
         )
         self._cameras[cid] = camera
 
@@ -529,20 +698,25 @@ class McapRecorder:
         elif self._cameras[cid].shape != frame.shape:
             raise ValueError(f"frame {frame.shape} does not match camera {cid!r}")
         t, seq = frame.timestamp, frame.seq
-        self._write(
-            f"/{cid}/distance", "foxglove.RawImage", t, _image(cid, t, seq, frame.distance, "32FC1")
-        )
-        self._write(
-            f"/{cid}/amplitude",
-            "foxglove.RawImage",
-            t,
-            _image(cid, t, seq, frame.amplitude, "16UC1"),
-        )
-        if self.viewer_images:
+        for topic, array, encoding in (
+            (f"/{cid}/distance", frame.distance, "32FC1"),
+            (f"/{cid}/amplitude", frame.amplitude, "16UC1"),
+        ):
+            if self._wants(topic):  # a live stream encodes only what a client takes
+                self._write(
+                    topic, "foxglove.RawImage", t, self._image(cid, t, seq, array, encoding)
+                )
+        if self.scene is not None:
+            for tf in self.scene.camera_transforms(t + self.epoch_offset_s, cid):
+                self._write_foxglove(TF_TOPIC, t, tf)
+        if self.viewer_images and self._wants(f"/{cid}/distance_mm"):
             mm = np.nan_to_num(frame.distance * 1000.0, nan=0.0, posinf=65535.0, neginf=0.0)
             mm_u16 = np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
             self._write(
-                f"/{cid}/distance_mm", "foxglove.RawImage", t, _image(cid, t, seq, mm_u16, "16UC1")
+                f"/{cid}/distance_mm",
+                "foxglove.RawImage",
+                t,
+                self._image(cid, t, seq, mm_u16, "16UC1"),
             )
 
     def write_result(self, result: Any) -> None:
@@ -556,36 +730,48 @@ class McapRecorder:
         if isinstance(per_camera, tuple):
             for one in per_camera:
                 self._write_one_result(one)
-            fused = {
-                f.name: encode_value(getattr(result, f.name))
+            values = {
+                f.name: getattr(result, f.name)
                 for f in dataclasses.fields(result)
                 if f.name != "results"
             }
+            fused = {k: encode_value(v) for k, v in values.items()}
+            fused[NAN_FIELDS] = _nan_fields(values)
             fused["camera_ids"] = [str(r.camera_id) for r in per_camera]
             t = float(result.timestamp)
-            self._write(
-                "/perception/fused",
-                "flexfence.FusedResult",
-                t if math.isfinite(t) else self._last_t_s,
-                fused,
+            t = t if math.isfinite(t) else self._last_t_s
+            self._write("/perception/fused", "flexfence.FusedResult", t, fused)
+        else:
+            self._write_one_result(result)
+            t = float(result.timestamp)
+            t = t if math.isfinite(t) else self._last_t_s
+        if self.scene is not None:
+            update = self.scene.scene(
+                t + self.epoch_offset_s, self._last_q_rad, result, self._last_numbers
             )
-            return
-        self._write_one_result(result)
+            self._write_foxglove(SCENE_TOPIC, t, update)
 
     def _write_one_result(self, result: Any) -> None:
         cid = str(getattr(result, "camera_id", "cam0"))
         t = float(result.timestamp)
         if not math.isfinite(t):
             t = self._last_t_s
-        self._write(f"/perception/{cid}", "flexfence.PerceptionResult", t, encode_value(result))
+        message = encode_value(result)
+        if isinstance(message, dict) and dataclasses.is_dataclass(result):
+            message[NAN_FIELDS] = _nan_fields(
+                {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+            )
+        self._write(f"/perception/{cid}", "flexfence.PerceptionResult", t, message)
+        points = getattr(result, "object_points_m", None)
+        if self.scene is not None and isinstance(points, np.ndarray) and points.ndim == 2:
+            cloud = point_cloud(t + self.epoch_offset_s, BASE, points)
+            self._write_foxglove(f"/perception/{cid}/object_points", t, cloud)
         intrusion = getattr(result, "intrusion", None)
-        if isinstance(intrusion, np.ndarray) and intrusion.ndim == 2:
+        topic = f"/perception/{cid}/intrusion"
+        if isinstance(intrusion, np.ndarray) and intrusion.ndim == 2 and self._wants(topic):
             mask = np.where(intrusion, 255, 0).astype(np.uint8)
             self._write(
-                f"/perception/{cid}/intrusion",
-                "foxglove.RawImage",
-                t,
-                _image(cid, t, int(result.seq), mask, "mono8"),
+                topic, "foxglove.RawImage", t, self._image(cid, t, int(result.seq), mask, "mono8")
             )
 
     def write_robot_state(self, state: RobotState) -> None:
@@ -602,6 +788,11 @@ class McapRecorder:
             "error_code": int(state.error_code),
         }
         self._write("/robot/state", "flexfence.RobotState", state.t_s, message)
+        q = np.asarray(state.q_rad, dtype=np.float64)
+        if self.scene is not None and q.shape == (6,) and np.isfinite(q).all():
+            self._last_q_rad = q
+            for tf in self.scene.link_transforms(state.t_s + self.epoch_offset_s, q):
+                self._write_foxglove(TF_TOPIC, state.t_s, tf)
 
     def write_command(self, command: Command, t_s: float | None = None) -> None:
         """A planner command (``/planner/command``) at ``t_s`` (None: the latest time written)."""
@@ -616,13 +807,14 @@ class McapRecorder:
             "numbers": {str(k): _num(v) for k, v in command.numbers.items()},
         }
         self._write("/planner/command", "flexfence.Command", t, message)
+        self._last_numbers = dict(command.numbers)
 
     def write_event(self, t_s: float, kind: str, reason: str, level: LogLevel = "info") -> None:
         """An event (``/events``, foxglove.Log): a stop, a latch, a reset, a fault."""
         if level not in _LOG_LEVELS:
             raise ValueError(f"level must be one of {sorted(_LOG_LEVELS)}, got {level!r}")
         message = {
-            "timestamp": _stamp(t_s),
+            "timestamp": _stamp(t_s + self.epoch_offset_s),
             "level": _LOG_LEVELS[level],
             "message": reason,
             "name": kind,
@@ -651,7 +843,7 @@ class McapRecorder:
                 f"/{cid}/truth/labels",
                 "foxglove.RawImage",
                 truth.timestamp,
-                _image(cid, truth.timestamp, 0, labels.astype(np.uint16), "16UC1"),
+                self._image(cid, truth.timestamp, 0, labels.astype(np.uint16), "16UC1"),
             )
 
 
@@ -689,17 +881,57 @@ class McapContents:
     truth: list[dict[str, Any]] = field(default_factory=list)
     labels: dict[str, list[NDArray[np.int16]]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    truncated: bool = False
+    """The file was never finished (the run was killed): read up to its last complete chunk."""
+
+
+NAN_FIELDS = "nan_fields"
+"""Key of a result message listing its fields that were NaN (written as null, which JSON
+has for NaN; a field may also be None): readers restore the NaN."""
+
+
+def _nan_fields(fields: Mapping[str, Any]) -> list[str]:
+    return [k for k, v in fields.items() if isinstance(v, float) and math.isnan(v)]
+
+
+def _with_nan(fields: dict[str, Any]) -> dict[str, Any]:
+    for name in fields.pop(NAN_FIELDS, None) or ():
+        fields[str(name)] = math.nan
+    return fields
+
+
+MAGIC = b"\x89MCAP0\r\n"
+"""The bytes that open and close an MCAP file; a file that does not end with them was
+never finished (the writer died, or is still writing)."""
+
+
+def _open_stream(path: Path) -> IO[bytes]:
+    try:
+        return open(path, "rb")
+    except FileNotFoundError:
+        raise DataFileError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise DataFileError(f"{path}: is a directory, not an MCAP file") from None
+    except OSError as exc:
+        raise DataFileError(f"{path}: cannot open: {exc}") from exc
+
+
+def _finished(stream: IO[bytes]) -> bool:
+    """The file ends with the MCAP magic: it has its footer and summary."""
+    size = stream.seek(0, 2)
+    if size < 2 * len(MAGIC):
+        stream.seek(0)
+        return False
+    stream.seek(size - len(MAGIC))
+    tail = stream.read(len(MAGIC))
+    stream.seek(0)
+    return tail == MAGIC
 
 
 def _open_reader(path: Path) -> tuple[IO[bytes], Any]:
     from mcap.reader import make_reader
 
-    try:
-        stream = open(path, "rb")
-    except FileNotFoundError:
-        raise DataFileError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise DataFileError(f"{path}: cannot open: {exc}") from exc
+    stream = _open_stream(path)
     try:
         return stream, make_reader(stream)
     except Exception as exc:
@@ -707,28 +939,132 @@ def _open_reader(path: Path) -> tuple[IO[bytes], Any]:
         raise DataFileError(f"{path}: not an MCAP file: {exc}") from exc
 
 
-def _iter_json(
-    path: Path, topics: list[str] | None = None
-) -> Generator[tuple[str, str, dict[str, Any]], None, None]:
-    """(topic, schema name, decoded JSON) of every message, in log-time order."""
-    stream, reader = _open_reader(path)
-    index = 0
+@dataclass
+class _Unfinished:
+    """What a file without its summary holds up to its last complete record: messages as
+    (log time ns, schema name, topic, message encoding, data), in log-time order, and the
+    metadata records."""
+
+    messages: list[tuple[int, str, str, str, bytes]]
+    metadata: dict[str, dict[str, str]]
+    cut_at_byte: int
+
+
+def _read_unfinished(path: Path, stream: IO[bytes], topics: list[str] | None) -> _Unfinished:
+    """Read a file that was never finished (SIGKILL, power loss) sequentially, up to its
+    last complete chunk: the part cut off is lost, the rest read as written."""
+    from mcap.exceptions import EndOfFile, InvalidMagic
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str, str]] = {}
+    found: list[tuple[int, int, str, str, str, bytes]] = []
+    metadata: dict[str, dict[str, str]] = {}
+    wanted = None if topics is None else set(topics)
+    reader = StreamReader(stream, validate_crcs=True)
+    last_good = 0
     try:
-        with stream:
-            for schema, channel, message in reader.iter_messages(topics=topics):
-                where = f"{path}: message {index} on {channel.topic}"
-                index += 1
-                if channel.message_encoding != "json":
-                    continue  # not written by flexfence; left alone
-                try:
-                    body = json.loads(message.data)
-                except ValueError as exc:
-                    raise DataFileError(f"{where}: not JSON: {exc}") from None
-                if not isinstance(body, dict):
-                    raise DataFileError(f"{where}: expected a JSON object")
-                yield channel.topic, (schema.name if schema else ""), body
+        for record in reader.records:
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                name = schemas.get(record.schema_id, "")
+                channels[record.id] = (record.topic, name, record.message_encoding)
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    raise DataFileError(
+                        f"{path}: message on channel {record.channel_id} before the channel"
+                    )
+                topic, name, encoding = channel
+                if wanted is None or topic in wanted:
+                    found.append((record.log_time, len(found), name, topic, encoding, record.data))
+            elif isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+            last_good = stream.tell()
+    except InvalidMagic as exc:
+        raise DataFileError(f"{path}: not an MCAP file: {exc}") from exc
+    except EndOfFile:
+        if last_good == 0:
+            raise DataFileError(f"{path}: not an MCAP file: too short") from None
     except DataFileError:
         raise
+    except Exception as exc:  # a record that is there in full but broken: not a cut
+        raise DataFileError(f"{path}: unreadable MCAP after {len(found)} messages: {exc}") from exc
+    found.sort(key=lambda m: (m[0], m[1]))  # log-time order, as the indexed reader gives
+    messages = [(t, name, topic, enc, data) for t, _, name, topic, enc, data in found]
+    return _Unfinished(messages, metadata, last_good)
+
+
+def _warn_unfinished(path: Path, unfinished: _Unfinished) -> None:
+    times = [m[0] for m in unfinished.messages]
+    span = (max(times) - min(times)) / 1e9 if times else 0.0
+    log.warning(
+        "%s was not finished (the recording was cut off): read %d messages (%.1f s) up to "
+        "its last complete chunk at byte %d; what was written after it is lost",
+        path,
+        len(unfinished.messages),
+        span,
+        unfinished.cut_at_byte,
+    )
+
+
+def _iter_json(
+    path: Path, topics: list[str] | None = None, status: dict[str, Any] | None = None
+) -> Generator[tuple[str, str, dict[str, Any]], None, None]:
+    """(topic, schema name, decoded JSON) of every message, in log-time order.
+
+    A file that was never finished is read up to its last complete chunk, with a
+    warning; ``status["truncated"]`` then says so.
+    """
+    stream = _open_stream(path)
+    with stream:
+        try:
+            finished = _finished(stream)
+        except OSError as exc:
+            raise DataFileError(f"{path}: cannot read: {exc}") from exc
+        if finished:
+            raw = _indexed_messages(path, stream, topics)
+        else:
+            unfinished = _read_unfinished(path, stream, topics)
+            _warn_unfinished(path, unfinished)
+            if status is not None:
+                status["truncated"] = True
+                status["metadata"] = unfinished.metadata
+            raw = ((name, topic, enc, data) for _, name, topic, enc, data in unfinished.messages)
+        index = 0
+        for name, topic, encoding, data in raw:
+            where = f"{path}: message {index} on {topic}"
+            index += 1
+            if encoding != "json":
+                continue  # Foxglove's protobuf topics, or not written by flexfence: left alone
+            try:
+                body = json.loads(data)
+            except ValueError as exc:
+                raise DataFileError(f"{where}: not JSON: {exc}") from None
+            if not isinstance(body, dict):
+                raise DataFileError(f"{where}: expected a JSON object")
+            yield topic, name, body
+
+
+def _indexed_messages(
+    path: Path, stream: IO[bytes], topics: list[str] | None
+) -> Iterator[tuple[str, str, str, bytes]]:
+    """(schema name, topic, message encoding, data) of a finished file, by its index."""
+    from mcap.reader import make_reader
+
+    index = 0
+    try:
+        reader = make_reader(stream)
+        for schema, channel, message in reader.iter_messages(topics=topics):
+            index += 1
+            yield (
+                (schema.name if schema else ""),
+                channel.topic,
+                channel.message_encoding,
+                (message.data),
+            )
     except Exception as exc:  # the mcap library's own errors: a broken file
         raise DataFileError(f"{path}: unreadable MCAP after {index} messages: {exc}") from exc
 
@@ -749,7 +1085,7 @@ def _camera_from(body: dict[str, Any], where: str) -> CameraModel:
 
 
 def _floats(values: list[Any], shape: tuple[int, ...]) -> NDArray[np.float64]:
-    return np.array([_unnum(v) for v in values], dtype=np.float64).reshape(shape)
+    return np.array([_float(v) for v in values], dtype=np.float64).reshape(shape)
 
 
 class _FramePairs:
@@ -798,7 +1134,8 @@ def read_mcap(path: str | Path) -> McapContents:
     path = Path(path)
     out = McapContents()
     pairs = _FramePairs(path)
-    for topic, _schema, body in _iter_json(path):
+    status: dict[str, Any] = {}
+    for topic, _schema, body in _iter_json(path, status=status):
         where = f"{path}: {topic}"
         frame = pairs.feed(topic, body)
         if frame is not None:
@@ -806,9 +1143,9 @@ def read_mcap(path: str | Path) -> McapContents:
             continue
         try:
             if topic == "/perception/fused":
-                out.fused.append(decode_value(body))
+                out.fused.append(_with_nan(decode_value(body)))
             elif topic.startswith("/perception/") and topic.count("/") == 2:
-                out.results.append(decode_value(body))
+                out.results.append(_with_nan(decode_value(body)))
             elif topic == "/robot/state":
                 out.robot_states.append(
                     RobotState(
@@ -833,7 +1170,7 @@ def read_mcap(path: str | Path) -> McapContents:
                             mode=body["mode"],
                             stop=bool(body["stop"]),
                             reason=str(body["reason"]),
-                            numbers={k: float(_unnum(v)) for k, v in body["numbers"].items()},
+                            numbers={k: _float(v) for k, v in body["numbers"].items()},
                         ),
                     )
                 )
@@ -858,6 +1195,10 @@ def read_mcap(path: str | Path) -> McapContents:
         cid, seq = pairs.unpaired()[0]
         raise DataFileError(f"{path}: frame {seq} of {cid!r} lacks its distance or amplitude")
     out.cameras = dict(pairs.cameras)
+    if status.get("truncated"):
+        out.truncated = True
+        out.metadata = status["metadata"]
+        return out
     stream, reader = _open_reader(path)
     with stream:
         try:
