@@ -544,6 +544,14 @@ class McapRecorder:
         except OSError as exc:
             self._fail(exc)
 
+    def _flush_due(self) -> None:
+        """Flush when the interval is up; called after a whole product (a frame with its
+        companions, a result on all its topics), so a flush does not split one."""
+        if self._writer is not None and (
+            time.monotonic() - self._last_flush_s >= self.flush_interval_s
+        ):
+            self.flush()
+
     def flush(self) -> None:
         """Close the current chunk and hand the file's bytes to the system."""
         with self._lock:
@@ -626,9 +634,6 @@ class McapRecorder:
                     self._writer.add_message(
                         channel, log_time=ns, data=data, publish_time=ns, sequence=seq
                     )
-                    if time.monotonic() - self._last_flush_s >= self.flush_interval_s:
-                        self._writer.flush()
-                        self._last_flush_s = time.monotonic()
             self._last_t_s = max(self._last_t_s, t_s)
             schema_encoding = "jsonschema" if encoding == "json" else encoding
             for mirror in self.mirrors:
@@ -678,11 +683,13 @@ class McapRecorder:
         which a replay needs; it is written the first time a camera is seen.
         """
         with self._lock:  # one camera model per camera, even from several threads
+            self._open()  # writes the models given as ``cameras``
             self._write_frame(frame, camera)
             # The other cameras' frames of the same capture, each on its own topics
             # (their models must be known: ``cameras=`` or ``write_camera``).
             for companion in frame.companions:
                 self._write_frame(companion, None)
+            self._flush_due()
 
     def _write_frame(self, frame: Frame, camera: CameraModel | None) -> None:
         cid = frame.camera_id
@@ -750,6 +757,7 @@ class McapRecorder:
                 t + self.epoch_offset_s, self._last_q_rad, result, self._last_numbers
             )
             self._write_foxglove(SCENE_TOPIC, t, update)
+        self._flush_due()
 
     def _write_one_result(self, result: Any) -> None:
         cid = str(getattr(result, "camera_id", "cam0"))
@@ -793,6 +801,7 @@ class McapRecorder:
             self._last_q_rad = q
             for tf in self.scene.link_transforms(state.t_s + self.epoch_offset_s, q):
                 self._write_foxglove(TF_TOPIC, state.t_s, tf)
+        self._flush_due()
 
     def write_command(self, command: Command, t_s: float | None = None) -> None:
         """A planner command (``/planner/command``) at ``t_s`` (None: the latest time written)."""
@@ -808,6 +817,7 @@ class McapRecorder:
         }
         self._write("/planner/command", "flexfence.Command", t, message)
         self._last_numbers = dict(command.numbers)
+        self._flush_due()
 
     def write_event(self, t_s: float, kind: str, reason: str, level: LogLevel = "info") -> None:
         """An event (``/events``, foxglove.Log): a stop, a latch, a reset, a fault."""
@@ -823,6 +833,7 @@ class McapRecorder:
             "t_s": float(t_s),
         }
         self._write("/events", "foxglove.Log", t_s, message)
+        self._flush_due()
 
     def write_truth(self, truth: GroundTruth) -> None:
         """The simulated cell's ground truth (``/truth``) and per camera its label image
@@ -845,6 +856,7 @@ class McapRecorder:
                 truth.timestamp,
                 self._image(cid, truth.timestamp, 0, labels.astype(np.uint16), "16UC1"),
             )
+        self._flush_due()
 
 
 # --- reading --------------------------------------------------------------------------------
@@ -990,8 +1002,13 @@ def _read_unfinished(path: Path, stream: IO[bytes], topics: list[str] | None) ->
             raise DataFileError(f"{path}: not an MCAP file: too short") from None
     except DataFileError:
         raise
-    except Exception as exc:  # a record that is there in full but broken: not a cut
-        raise DataFileError(f"{path}: unreadable MCAP after {len(found)} messages: {exc}") from exc
+    except Exception as exc:
+        # A record cut off by the end of the file is where the writer died; a broken record
+        # with more of the file after it is damage, not a cut.
+        if stream.read(1):
+            raise DataFileError(
+                f"{path}: unreadable MCAP after {len(found)} messages: {exc}"
+            ) from exc
     found.sort(key=lambda m: (m[0], m[1]))  # log-time order, as the indexed reader gives
     messages = [(t, name, topic, enc, data) for t, _, name, topic, enc, data in found]
     return _Unfinished(messages, metadata, last_good)
@@ -1191,7 +1208,7 @@ def read_mcap(path: str | Path) -> McapContents:
                 out.labels.setdefault(cid, []).append(labels)
         except (KeyError, TypeError, ValueError) as exc:
             raise DataFileError(f"{where}: malformed message: {exc!r}") from None
-    if pairs.unpaired():
+    if pairs.unpaired() and not status.get("truncated"):  # cut off: the last frame may be
         cid, seq = pairs.unpaired()[0]
         raise DataFileError(f"{path}: frame {seq} of {cid!r} lacks its distance or amplitude")
     out.cameras = dict(pairs.cameras)
@@ -1293,7 +1310,8 @@ class McapReplaySource(FrameSource):
         ids = (cid, *self._companion_ids)
         topics = [f"/{c}/{t}" for c in ids for t in ("camera_model", "distance", "amplitude")]
         waiting: dict[int, dict[str, Frame]] = {}
-        for topic, _schema, body in _iter_json(self.path, topics):
+        status: dict[str, Any] = {}
+        for topic, _schema, body in _iter_json(self.path, topics, status):
             frame = pairs.feed(topic, body)
             if frame is None:
                 continue
@@ -1309,7 +1327,8 @@ class McapReplaySource(FrameSource):
                 self._check_complete(waiting, frame.seq, ids)
                 others = tuple(capture[c] for c in self._companion_ids)
                 yield dataclasses.replace(capture[cid], companions=others)
-        self._check_complete(waiting, None, ids)
+        if not status.get("truncated"):  # cut off: the last capture may lack a frame
+            self._check_complete(waiting, None, ids)
 
     def _check_complete(
         self, waiting: dict[int, dict[str, Frame]], before: int | None, ids: tuple[str, ...]
