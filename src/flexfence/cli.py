@@ -755,7 +755,11 @@ def run(
     for note in data.notes:
         typer.echo(note, err=True)
     recorder = _run_recorder(record_to, foxglove, cfg, data, clock)
-    previous_sigterm = signal.signal(signal.SIGTERM, _on_sigterm)
+    # A stop asked for while the cell starts is kept and carried out once it has started:
+    # an exception inside the start-up would leave the controller and the file half made.
+    asked: list[int] = []
+    previous_sigint = signal.signal(signal.SIGINT, lambda signum, frame: asked.append(signum))
+    previous_sigterm = signal.signal(signal.SIGTERM, lambda signum, frame: asked.append(signum))
     try:
         live = LiveRun(
             cfg,
@@ -769,11 +773,16 @@ def run(
             recorder=recorder,
         )
     except BaseException:
+        signal.signal(signal.SIGINT, previous_sigint)
         signal.signal(signal.SIGTERM, previous_sigterm)
         if recorder is not None:
             recorder.close()
         raise
+    signal.signal(signal.SIGINT, previous_sigint)
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
+        if asked:
+            raise _Terminated() if asked[0] == signal.SIGTERM else KeyboardInterrupt()
         live.start()
         if headless:
             live.wait(seconds)

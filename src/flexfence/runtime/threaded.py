@@ -56,6 +56,9 @@ SHUTDOWN = "shutdown"
 STAGES = ("link", "camera", "perception", "planner", "recorder")
 """Stage names in start order (stopping goes the other way, the link last)."""
 
+RECORDER_DRAIN_S = 10.0
+"""Longest wait, at :meth:`Runtime.stop`, for the recorder to write what is queued, s."""
+
 REACTION_THREADS = ("link", "camera", "perception", "planner")
 """Stage threads on the reaction path: run under real-time scheduling where permitted
 (``RuntimeSettings.realtime_priority``); the recorder is not."""
@@ -337,7 +340,11 @@ class Runtime:
         unsubscribe()
         for name in ("camera", "perception", "planner", "recorder", "link"):
             if self.stage_running(name):
-                self.stop_stage(name, timeout_s)
+                # The robot stands by now: the recorder may take longer to write what is
+                # queued, so the recording ends with the run's last products.
+                self.stop_stage(
+                    name, max(timeout_s, RECORDER_DRAIN_S) if name == "recorder" else timeout_s
+                )
         if self.recorder is not None:
             self.recorder.close()
         self.source.disconnect()
@@ -441,6 +448,9 @@ class Runtime:
             with self._record_cond:
                 self._record_cond.wait_for(lambda: bool(self._records) or stop.is_set())
                 batch, self._records = self._records, []
+            if not batch and stop.is_set():
+                break  # stopped with nothing left: what came while the last batch was
+                # written is written too, so the recording ends with the run's last products
             for entry in batch:
                 if self.record_failed.is_set():
                     break  # the recording ended at its failure: nothing more is written
@@ -456,8 +466,6 @@ class Runtime:
                         "recorder", self.record_error, self.fence.clock.now()
                     )
                     self.record_failed.set()
-            if stop.is_set():
-                break
 
     @property
     def frames_skipped(self) -> int:

@@ -18,6 +18,7 @@ the optical axis, as Foxglove's camera frames).
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import threading
@@ -52,6 +53,7 @@ Message = Any
 """A ``foxglove.messages`` message (it has ``encode()`` and ``get_schema()``)."""
 
 
+@functools.cache
 def _fm() -> Any:
     import foxglove.messages
 
@@ -66,10 +68,22 @@ def stamp(t_s: float) -> Any:
     return _fm().Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-def _parts(T: NDArray[np.float64]) -> tuple[Any, Any]:
-    """Translation (``Vector3``, m) and rotation (``Quaternion``) of a 4x4 pose."""
+def _quaternions(T: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(..., 4) quaternions ``x, y, z, w`` of (..., 4, 4) poses (one scipy call for all:
+    each call costs far more than its arithmetic)."""
+    T = np.asarray(T, dtype=np.float64)
+    return (
+        Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_quat().reshape((*T.shape[:-2], 4))
+    )
+
+
+def _parts(
+    T: NDArray[np.float64], quaternion: NDArray[np.float64] | None = None
+) -> tuple[Any, Any]:
+    """Translation (``Vector3``, m) and rotation (``Quaternion``) of a 4x4 pose (its
+    quaternion ``x, y, z, w`` when already known)."""
     fm = _fm()
-    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    x, y, z, w = _quaternions(T) if quaternion is None else quaternion
     p = T[:3, 3]
     return (
         fm.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
@@ -91,9 +105,15 @@ def _color(rgba: tuple[float, float, float, float]) -> Any:
     return _fm().Color(r=r, g=g, b=b, a=a)
 
 
-def transform(t_s: float, parent: str, child: str, T: NDArray[np.float64]) -> Message:
+def transform(
+    t_s: float,
+    parent: str,
+    child: str,
+    T: NDArray[np.float64],
+    quaternion: NDArray[np.float64] | None = None,
+) -> Message:
     """``foxglove.FrameTransform``: the pose ``T`` (4x4, m) of ``child`` in ``parent``."""
-    translation, rotation = _parts(T)
+    translation, rotation = _parts(T, quaternion)
     return _fm().FrameTransform(
         timestamp=stamp(t_s),
         parent_frame_id=parent,
@@ -172,16 +192,26 @@ class CellScene:
 
     def camera_transforms(self, t_s: float, camera_id: str) -> list[Message]:
         """world -> base and, when the camera's pose is known, base -> camera."""
-        out = [transform(t_s, WORLD, BASE, np.eye(4))]
+        out = [transform(t_s, WORLD, BASE, np.eye(4), np.array([0.0, 0.0, 0.0, 1.0]))]
         pose = self.camera_poses.get(camera_id)
         if pose is not None:
-            out.append(transform(t_s, BASE, camera_id, pose))
+            out.append(transform(t_s, BASE, camera_id, pose, self._camera_quaternion(camera_id)))
         return out
+
+    def _camera_quaternion(self, camera_id: str) -> NDArray[np.float64]:
+        cache: dict[str, NDArray[np.float64]] = self.__dict__.setdefault("_quaternion_cache", {})
+        if camera_id not in cache:
+            cache[camera_id] = _quaternions(self.camera_poses[camera_id])
+        return cache[camera_id]
 
     def link_transforms(self, t_s: float, q_rad: NDArray[np.float64]) -> list[Message]:
         """base -> ``link{i}`` for the six links at joint angles ``q_rad`` (rad)."""
-        frames = kinematics.joint_frames(self.arm, q_rad)
-        return [transform(t_s, BASE, LINK_FRAMES[i - 1], frames[i]) for i in range(1, 7)]
+        frames = kinematics.joint_frames(self.arm, q_rad)[1:]
+        rotations = _quaternions(frames)
+        return [
+            transform(t_s, BASE, LINK_FRAMES[i], frames[i], rotations[i])
+            for i in range(len(LINK_FRAMES))
+        ]
 
     def scene(
         self,

@@ -56,6 +56,10 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 FORMAT = "flexfence-mcap/1"
+CALIBRATION_INTERVAL_S = 1.0
+"""Longest time between two ``/{camera_id}/calibration`` messages of a camera, s."""
+LINK_TF_INTERVAL_S = 0.04
+"""Shortest time between two writes of the robot links' transforms (``/tf``), s."""
 SMALL_ARRAY = 16
 """Arrays up to this many elements are written as JSON lists, larger ones as base64 bytes."""
 
@@ -480,6 +484,8 @@ class McapRecorder:
         self._last_t_s = 0.0
         self._last_flush_s = time.monotonic()
         self._last_q_rad: NDArray[np.float64] | None = None
+        self._last_tf_t_s = -math.inf
+        self._calibration_t_s: dict[str, float] = {}
         self._last_numbers: dict[str, float] = {}
         self._closed = False
 
@@ -675,6 +681,7 @@ class McapRecorder:
             _calibration_message(camera, t_s + self.epoch_offset_s),
         )
         self._cameras[cid] = camera
+        self._calibration_t_s[cid] = t_s
 
     def write_frame(self, frame: Frame, camera: CameraModel | None = None) -> None:
         """A frame: ``/{camera_id}/distance`` (32FC1, metres) and ``/amplitude`` (16UC1).
@@ -705,6 +712,11 @@ class McapRecorder:
         elif self._cameras[cid].shape != frame.shape:
             raise ValueError(f"frame {frame.shape} does not match camera {cid!r}")
         t, seq = frame.timestamp, frame.seq
+        if t - self._calibration_t_s.get(cid, -math.inf) >= CALIBRATION_INTERVAL_S:
+            # Again now and then: a viewer that joins a live stream late needs it too.
+            self._calibration_t_s[cid] = t
+            calibration = _calibration_message(self._cameras[cid], t + self.epoch_offset_s)
+            self._write(f"/{cid}/calibration", "foxglove.CameraCalibration", t, calibration)
         for topic, array, encoding in (
             (f"/{cid}/distance", frame.distance, "32FC1"),
             (f"/{cid}/amplitude", frame.amplitude, "16UC1"),
@@ -799,8 +811,12 @@ class McapRecorder:
         q = np.asarray(state.q_rad, dtype=np.float64)
         if self.scene is not None and q.shape == (6,) and np.isfinite(q).all():
             self._last_q_rad = q
-            for tf in self.scene.link_transforms(state.t_s + self.epoch_offset_s, q):
-                self._write_foxglove(TF_TOPIC, state.t_s, tf)
+            # The links' transforms at most every LINK_TF_INTERVAL_S: a viewer interpolates
+            # between them, and every state's would cost the recorder more than its frames.
+            if state.t_s - self._last_tf_t_s >= LINK_TF_INTERVAL_S or state.t_s < self._last_tf_t_s:
+                self._last_tf_t_s = state.t_s
+                for tf in self.scene.link_transforms(state.t_s + self.epoch_offset_s, q):
+                    self._write_foxglove(TF_TOPIC, state.t_s, tf)
         self._flush_due()
 
     def write_command(self, command: Command, t_s: float | None = None) -> None:
