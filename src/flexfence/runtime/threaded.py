@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, Generic, Literal, Protocol, TypeVar
 
@@ -444,6 +445,7 @@ class Runtime:
             "event": event,
             "truth": truth,
         }
+        stopping_since = 0.0
         while True:
             with self._record_cond:
                 self._record_cond.wait_for(lambda: bool(self._records) or stop.is_set())
@@ -451,7 +453,15 @@ class Runtime:
             if not batch and stop.is_set():
                 break  # stopped with nothing left: what came while the last batch was
                 # written is written too, so the recording ends with the run's last products
-            for entry in batch:
+            for k, entry in enumerate(batch):
+                if stop.is_set():
+                    stopping_since = stopping_since or time.monotonic()
+                    if time.monotonic() - stopping_since > RECORDER_DRAIN_S / 2:
+                        # Far behind: the run must end; the file is finished with what it has.
+                        log.warning(
+                            "recorder left %d products unwritten at the stop", len(batch) - k
+                        )
+                        return
                 if self.record_failed.is_set():
                     break  # the recording ended at its failure: nothing more is written
                 try:

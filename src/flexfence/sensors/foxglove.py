@@ -22,6 +22,7 @@ import functools
 import logging
 import math
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -353,16 +354,30 @@ class FoxgloveServer:
     gets every message the recorder makes, already encoded, on the recorder's own thread,
     never on the fence's reaction path. Each client has a queue of ``backlog`` messages;
     a client that reads too slowly loses the oldest (the server drops them), so it never
-    holds up the recorder. Binds 127.0.0.1 unless told otherwise.
+    holds up the recorder. A topic's large messages (images, over ``LARGE_BYTES``) go out
+    at most every ``large_interval_s``; the others are dropped, and the recorder then does
+    not make them at all unless it writes a file: handing a 100 kB image to the server
+    costs the recorder's thread a millisecond or two of the interpreter. Binds
+    127.0.0.1 unless told otherwise.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, backlog: int = 64) -> None:
+    LARGE_BYTES = 64 * 1024
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        backlog: int = 64,
+        large_interval_s: float = 0.2,
+    ) -> None:
         import foxglove
 
         self._foxglove = foxglove
         self._context = foxglove.Context()
         self._lock = threading.Lock()
         self._channels: dict[str, Any] = {}
+        self._large_interval_s = float(large_interval_s)
+        self._large_next_s: dict[str, float] = {}
         self._server: Any = None
         try:
             self._server = foxglove.start_server(
@@ -384,7 +399,9 @@ class FoxgloveServer:
     def wants(self, topic: str) -> bool:
         """A client subscribes to ``topic`` (unknown topics: yes, so they get advertised)."""
         channel = self._channels.get(topic)
-        return channel is None or bool(channel.has_sinks())
+        if channel is None:
+            return True
+        return bool(channel.has_sinks()) and time.monotonic() >= self._large_next_s.get(topic, 0.0)
 
     def write(
         self,
@@ -397,6 +414,11 @@ class FoxgloveServer:
         data: bytes,
     ) -> None:
         """Publish one encoded message (``log_time_ns``: UNIX epoch nanoseconds)."""
+        if len(data) > self.LARGE_BYTES:
+            now = time.monotonic()
+            if now < self._large_next_s.get(topic, 0.0):
+                return  # this topic's last image went out less than large_interval_s ago
+            self._large_next_s[topic] = now + self._large_interval_s
         with self._lock:
             channel = self._channels.get(topic)
             if channel is None:
