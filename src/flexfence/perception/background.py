@@ -18,7 +18,6 @@ import hashlib
 import json
 import logging
 import time
-import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,7 @@ from numpy.typing import NDArray
 
 from flexfence.errors import DataFileError
 from flexfence.frames import CameraModel, Frame
-from flexfence.persistence import atomic_open
+from flexfence.persistence import atomic_open, load_npz
 
 logger = logging.getLogger(__name__)
 
@@ -505,12 +504,9 @@ def load_background(path: str | Path, camera: CameraModel | None = None) -> Back
     """
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            contents = {name: data[name] for name in data.files}
+        contents = load_npz(path, "background file (.npz)")
     except FileNotFoundError as exc:
         raise DataFileError(f"{path}: background file not found; record one first") from exc
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise DataFileError(f"{path}: not a readable background file (.npz): {exc}") from exc
     missing = [k for k in ("metadata", "checksum", *_ARRAYS, "unusable") if k not in contents]
     if missing:
         raise DataFileError(f"{path}: not a flexfence background file, missing {missing}")
@@ -520,6 +516,8 @@ def load_background(path: str | Path, camera: CameraModel | None = None) -> Back
         metadata = json.loads(metadata_json)
     except json.JSONDecodeError as exc:
         raise DataFileError(f"{path}: metadata is not valid JSON: {exc}") from exc
+    if not isinstance(metadata, dict):
+        raise DataFileError(f"{path}: metadata is not a JSON object")
     version = metadata.get("format_version")
     if version != FORMAT_VERSION:
         raise DataFileError(
@@ -529,24 +527,26 @@ def load_background(path: str | Path, camera: CameraModel | None = None) -> Back
     if _checksum(metadata_json, contents) != stored_checksum:
         raise DataFileError(f"{path}: checksum mismatch, the file is corrupt; record it again")
     try:
-        background = Background(
-            distance_m=contents["distance_m"].astype(np.float32, copy=False),
-            minimum_m=contents["minimum_m"].astype(np.float32, copy=False),
-            sigma_m=contents["sigma_m"].astype(np.float32, copy=False),
-            invalid_count=contents["invalid_count"].astype(np.int32, copy=False),
-            unusable=contents["unusable"].astype(bool, copy=False),
-            n_frames=int(metadata["n_frames"]),
-            camera_id=str(metadata["camera_id"]),
-            width_px=int(metadata["width_px"]),
-            height_px=int(metadata["height_px"]),
-            created_s=float(metadata["created_s"]),
-            never_seen=(
-                contents["never_seen"].astype(bool, copy=False)
-                if "never_seen" in contents
-                else None
-            ),
-        )
-    except (KeyError, ValueError) as exc:
+        # A value that does not fit its type (a cast that overflows) is an error.
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            background = Background(
+                distance_m=contents["distance_m"].astype(np.float32, copy=False),
+                minimum_m=contents["minimum_m"].astype(np.float32, copy=False),
+                sigma_m=contents["sigma_m"].astype(np.float32, copy=False),
+                invalid_count=contents["invalid_count"].astype(np.int32, copy=False),
+                unusable=contents["unusable"].astype(bool, copy=False),
+                n_frames=int(metadata["n_frames"]),
+                camera_id=str(metadata["camera_id"]),
+                width_px=int(metadata["width_px"]),
+                height_px=int(metadata["height_px"]),
+                created_s=float(metadata["created_s"]),
+                never_seen=(
+                    contents["never_seen"].astype(bool, copy=False)
+                    if "never_seen" in contents
+                    else None
+                ),
+            )
+    except (KeyError, ValueError, TypeError, OverflowError, FloatingPointError) as exc:
         raise DataFileError(f"{path}: inconsistent background file: {exc}") from exc
     if camera is not None:
         background.check_camera(camera, str(path))
