@@ -128,7 +128,11 @@ def test_a_run_recording_carries_the_cell_in_foxglove_schemas(
     # base -> link i is the kinematics' frame i at the recorded robot state's joints.
     contents = read_mcap(path)
     offset_s = float(contents.metadata["flexfence.clock"]["epoch_offset_s"])
-    state = contents.robot_states[len(contents.robot_states) // 2]
+    link_times = {log_time for log_time, t in tf if t.child_frame_id == "link1"}
+    assert len(link_times) >= 10
+    # (at most every 40 ms: a state in the middle of the run that has them)
+    with_links = [s for s in contents.robot_states if round((s.t_s + offset_s) * 1e9) in link_times]
+    state = with_links[len(with_links) // 2]
     at_ns = round((state.t_s + offset_s) * 1e9)
     frames = kinematics.joint_frames(kinematics.default_arm(), state.q_rad)
     got = {t.child_frame_id: t for log_time, t in tf if log_time == at_ns}
