@@ -312,3 +312,30 @@ def test_a_foxglove_client_receives_the_live_topics(tmp_path: Path, run_data_dir
     assert abs(_ns(first.timestamp) / 1e9 - time.time()) < 120  # epoch time, not boot time
     image = json.loads(got["/cam0/distance"][0])
     assert image["encoding"] == "32FC1" and image["width"] * image["height"] > 0
+
+
+def test_recordings_written_before_nan_became_null_still_read(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        writer.add_metadata("flexfence", {"format": "flexfence-mcap/1"})  # no flexfence.clock
+        schema = writer.register_schema("flexfence.Command", "jsonschema", b"{}")
+        channel = writer.register_channel("/planner/command", "json", schema)
+        old = {
+            "t_s": 2.5, "goal": None, "speed_fraction": 0.0, "mode": "PTP", "stop": True,
+            "reason": "no frame", "numbers": {"age_s": "inf", "separation_m": "nan"},
+        }  # fmt: skip
+        writer.add_message(channel, 2_500_000_000, json.dumps(old).encode(), 2_500_000_000)
+        schema = writer.register_schema("flexfence.PerceptionResult", "jsonschema", b"{}")
+        channel = writer.register_channel("/perception/cam0", "json", schema)
+        result = {"camera_id": "cam0", "timestamp": 2.5, "separation_m": "nan", "seq": 1}
+        writer.add_message(channel, 2_500_000_000, json.dumps(result).encode(), 2_500_000_000)
+        writer.finish()
+    contents = read_mcap(path)
+    (t_s, command), = contents.commands  # fmt: skip
+    assert t_s == 2.5 and command.numbers["age_s"] == float("inf")
+    assert np.isnan(command.numbers["separation_m"])
+    assert np.isnan(contents.results[0]["separation_m"]) and not contents.truncated
