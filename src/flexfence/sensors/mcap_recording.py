@@ -1,11 +1,16 @@
 """MCAP recordings of a run: frames, perception results, robot states, commands, events
 (docs/recording-format.md, "MCAP recordings").
 
-Every message is JSON with a JSON schema; frames use the ``foxglove.RawImage``
-and ``foxglove.CameraCalibration`` schemas and events ``foxglove.Log``, so a
-viewer such as Foxglove shows them without a plugin. Images carry their pixels
-as raw little-endian bytes (base64 in the JSON), so a replay gives back the
-recorded frames bit for bit.
+flexfence's messages are JSON with a JSON schema; frames use the
+``foxglove.RawImage`` and ``foxglove.CameraCalibration`` schemas and events
+``foxglove.Log``, so a viewer such as Foxglove shows them without a plugin.
+Images carry their pixels as raw little-endian bytes (base64 in the JSON), so a
+replay gives back the recorded frames bit for bit. Given a
+:class:`~flexfence.sensors.foxglove.CellScene`, the recorder also writes the cell
+in 3-D in Foxglove's protobuf schemas (transforms, object points, scene), and
+``mirrors`` get every message too (a live stream). The file is flushed every
+half second, so a killed run leaves a file that the readers take up to its last
+flush; a full disk is a :class:`RecordingError`.
 
 Writing::
 
