@@ -339,3 +339,26 @@ def test_recordings_written_before_nan_became_null_still_read(tmp_path: Path) ->
     assert t_s == 2.5 and command.numbers["age_s"] == float("inf")
     assert np.isnan(command.numbers["separation_m"])
     assert np.isnan(contents.results[0]["separation_m"]) and not contents.truncated
+
+
+def test_a_foxglove_port_that_cannot_be_had_is_refused(tmp_path: Path, run_data_dir: Path) -> None:
+    from flexfence.sensors.foxglove import FoxgloveServer
+
+    taken = FoxgloveServer(port=0)
+    try:
+        for port, says in ((70000, "--foxglove must be a port 0..65535"), (taken.port, "in use")):
+            out = subprocess.run(
+                flexfence_command(
+                    "run", "--headless", "--seconds", "5", "--foxglove", str(port),
+                    "--data-dir", str(run_data_dir),
+                ),
+                capture_output=True,
+                text=True,
+                cwd=tmp_path,
+                timeout=300,
+                check=False,
+            )  # fmt: skip
+            assert out.returncode == 2, out.stderr
+            assert says in out.stderr and "Traceback" not in out.stderr
+    finally:
+        taken.close()
