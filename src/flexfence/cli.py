@@ -867,6 +867,9 @@ def run(
         raise
     signal.signal(signal.SIGINT, previous_sigint)
     signal.signal(signal.SIGTERM, _on_sigterm)
+    space = getattr(getattr(live.fence.perception, "perception", None), "monitored_space", None)
+    if recorder is not None and recorder.scene is not None and space is not None:
+        recorder.scene.show_monitored_space(space)
     try:
         if asked:
             raise _Terminated() if asked[0] == signal.SIGTERM else KeyboardInterrupt()

@@ -62,14 +62,15 @@ def _ns(stamp: Any) -> int:
 def recorded_run(
     tmp_path_factory: pytest.TempPathFactory, run_data_dir: Path
 ) -> tuple[Path, float, float, dict[str, Any]]:
-    """A 3 s ``flexfence run --record``: the file, wall time before and after, its summary."""
+    """A 3 s ``flexfence run --record`` with a person in view from the start: the file,
+    wall time before and after, its summary."""
     tmp = tmp_path_factory.mktemp("foxglove-run")
     path = tmp / "run.mcap"
     before_s = time.time()
     out = subprocess.run(
         flexfence_command(
             "run", "--headless", "--json", "--seconds", "3", "--record", str(path),
-            "--data-dir", str(run_data_dir),
+            "--scenario", "stand-near", "--data-dir", str(run_data_dir),
         ),
         capture_output=True,
         text=True,
@@ -170,6 +171,21 @@ def test_a_run_recording_carries_the_cell_in_foxglove_schemas(
         if e.id == "separation" and e.lines
     ]
     assert separations and all(len(e.lines[0].points) == 2 for e in separations)
+
+    # The possibly occupied space of the monitored-space model: its boundary voxels'
+    # centres as points, now and then.
+    schema, channel, _ = by_topic["/unmonitored_space"][0]
+    assert schema.name == "foxglove.PointCloud" and schema.encoding == "protobuf"
+    hidden = [decoders["/perception/cam0/object_points"].FromString(m.data)
+              for _, _, m in by_topic["/unmonitored_space"]]  # fmt: skip
+    assert 1 <= len(hidden) <= 3  # a 3 s run: every 2 s
+    assert hidden[0].frame_id == "base"
+    centres = np.frombuffer(hidden[0].data, "<f4").reshape(-1, 3)
+    assert len(centres) > 10
+    box = entities["monitored_space"].lines[0].points
+    low = np.min([[p.x, p.y, p.z] for p in box], axis=0)
+    high = np.max([[p.x, p.y, p.z] for p in box], axis=0)
+    assert np.all((centres >= low) & (centres <= high))
     assert all(re.match(r"\d+\.\d\d m", e.texts[0].text) for e in separations)
 
 

@@ -39,6 +39,7 @@ WORLD = "world"
 BASE = "base"
 TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"
+UNMONITORED_TOPIC = "/unmonitored_space"
 LINK_FRAMES = tuple(f"link{i}" for i in range(1, kinematics.N_AXES + 1))
 """Frame ids of the robot's links: ``link{i}`` is DH frame ``i`` (turned by joint ``i``... the
 frame after joint ``i``), ``joint_frames(arm, q)[i]`` in the base frame."""
@@ -161,6 +162,10 @@ class CellScene:
     camera_poses: per camera id, ``T_base_camera`` (4x4, m) from its calibration.
     protective_m, warning_m: the static fields' radii about axis 1 (``[planning]``).
     volume_low_m, volume_high_m: corners of the cell volume the cameras monitor (base frame).
+    unmonitored_m, voxel_m: centres (M, 3, base frame, m) of the voxels on the boundary
+        of the possibly occupied space (unmonitored space a hidden person can reach,
+        :attr:`~flexfence.perception.monitored.MonitoredSpace.boundary_points_m`) and
+        their edge (m); None without a monitored-space model.
     """
 
     arm: kinematics.ArmModel = field(default_factory=kinematics.default_arm)
@@ -169,6 +174,24 @@ class CellScene:
     warning_m: float | None = None
     volume_low_m: NDArray[np.float64] | None = None
     volume_high_m: NDArray[np.float64] | None = None
+    unmonitored_m: NDArray[np.float64] | None = None
+    voxel_m: float = 0.0
+
+    def show_monitored_space(self, space: Any) -> None:
+        """Show ``space``'s possibly occupied space (a
+        :class:`~flexfence.perception.monitored.MonitoredSpace`): :meth:`unmonitored`."""
+        self.unmonitored_m = np.asarray(space.boundary_points_m, dtype=np.float64)
+        self.voxel_m = float(space.voxel_m)
+
+    def unmonitored(self, t_s: float) -> Message | None:
+        """``foxglove.PointCloud`` of the centres of the possibly occupied space's boundary
+        voxels (base frame; a viewer draws each as a cube of ``voxel_m``); None without a
+        model. One blob of points, not a scene entity per voxel: the boundary has
+        thousands. It does not change while the run lasts, so it is written now and
+        then, not with every frame."""
+        if self.unmonitored_m is None or self.voxel_m <= 0:
+            return None
+        return point_cloud(t_s, BASE, self.unmonitored_m)
 
     @classmethod
     def of(

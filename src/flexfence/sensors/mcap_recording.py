@@ -52,7 +52,14 @@ from flexfence.frames import CameraModel, Frame
 from flexfence.planning.command import Command
 from flexfence.robot.state import RobotState
 from flexfence.sensors.base import FrameSource
-from flexfence.sensors.foxglove import BASE, SCENE_TOPIC, TF_TOPIC, CellScene, point_cloud
+from flexfence.sensors.foxglove import (
+    BASE,
+    SCENE_TOPIC,
+    TF_TOPIC,
+    UNMONITORED_TOPIC,
+    CellScene,
+    point_cloud,
+)
 from flexfence.sensors.recording import Recording
 
 if TYPE_CHECKING:
@@ -63,6 +70,8 @@ log = logging.getLogger(__name__)
 FORMAT = "flexfence-mcap/1"
 CALIBRATION_INTERVAL_S = 1.0
 """Longest time between two ``/{camera_id}/calibration`` messages of a camera, s."""
+UNMONITORED_INTERVAL_S = 2.0
+"""Time between two ``/unmonitored_space`` messages (the model does not change), s."""
 LINK_TF_INTERVAL_S = 0.04
 """Shortest time between two writes of the robot links' transforms (``/tf``), s."""
 SMALL_ARRAY = 16
@@ -490,6 +499,7 @@ class McapRecorder:
         self._last_flush_s = time.monotonic()
         self._last_q_rad: NDArray[np.float64] | None = None
         self._last_tf_t_s = -math.inf
+        self._unmonitored_t_s = -math.inf
         self._calibration_t_s: dict[str, float] = {}
         self._last_numbers: dict[str, float] = {}
         self._closed = False
@@ -774,6 +784,11 @@ class McapRecorder:
                 t + self.epoch_offset_s, self._last_q_rad, result, self._last_numbers
             )
             self._write_foxglove(SCENE_TOPIC, t, update)
+            if t - self._unmonitored_t_s >= UNMONITORED_INTERVAL_S or t < self._unmonitored_t_s:
+                space = self.scene.unmonitored(t + self.epoch_offset_s)
+                if space is not None:
+                    self._unmonitored_t_s = t
+                    self._write_foxglove(UNMONITORED_TOPIC, t, space)
         self._flush_due()
 
     def _write_one_result(self, result: Any) -> None:
