@@ -292,14 +292,17 @@ def encode_value(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [encode_value(v) for v in value]
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: encode_value(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+        out = {k: encode_value(v) for k, v in fields.items()}
+        out[NAN_FIELDS] = _nan_fields(fields)  # null is NaN there, not None
+        return out
     return {"repr": repr(value), "type": type(value).__name__}
 
 
 def decode_value(value: Any) -> Any:
     """The inverse of :func:`encode_value` (tuples come back as lists; a NaN number outside
-    an array, written as null, comes back as None: :func:`read_mcap` restores the NaN
-    of the results' float fields)."""
+    an array, written as null, comes back as None unless it is a dataclass field, which
+    the encoding lists in ``nan_fields``)."""
     if isinstance(value, dict):
         if "dtype" in value and "shape" in value and ("values" in value or "base64" in value):
             dtype = np.dtype(value["dtype"])
@@ -309,7 +312,7 @@ def decode_value(value: Any) -> Any:
                 return np.array(values, dtype=dtype).reshape(shape)
             raw = base64.b64decode(value["base64"])
             return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
-        return {k: decode_value(v) for k, v in value.items()}
+        return _with_nan({k: decode_value(v) for k, v in value.items()})
     if isinstance(value, list):
         return [decode_value(v) for v in value]
     return _unnum(value)
@@ -796,11 +799,7 @@ class McapRecorder:
         t = float(result.timestamp)
         if not math.isfinite(t):
             t = self._last_t_s
-        message = encode_value(result)
-        if isinstance(message, dict) and dataclasses.is_dataclass(result):
-            message[NAN_FIELDS] = _nan_fields(
-                {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
-            )
+        message = encode_value(result)  # with its nan_fields
         self._write(f"/perception/{cid}", "flexfence.PerceptionResult", t, message)
         points = getattr(result, "object_points_m", None)
         if self.scene is not None and isinstance(points, np.ndarray) and points.ndim == 2:
