@@ -357,6 +357,15 @@ class LiveRun:
         if self.plc is not None:
             self.plc.start()
 
+    @property
+    def failure(self) -> str | None:
+        """Why the run cannot go on (the recording failed), or None."""
+        return self.runtime.record_error if self.runtime.record_failed.is_set() else None
+
+    def wait(self, seconds: float | None) -> None:
+        """Wait ``seconds`` (None: for ever) or until :attr:`failure`."""
+        self.runtime.record_failed.wait(seconds)
+
     def stop(self) -> None:
         """Robot first (an acknowledged stop), then the stages, the link, the controller."""
         if self._stopped.is_set():
@@ -430,4 +439,5 @@ class LiveRun:
             "reaction_ms": timing["reaction_ms"],
             "system_reaction_ms": timing["system_reaction_ms"],
             "realtime_priority": self.runtime.realtime_priority,
+            "record_error": self.runtime.record_error,
         }

@@ -11,7 +11,9 @@ threads of their own:
 * **link** -- the :class:`~flexfence.runtime.control_loop.ControlLoop`: polls the
   controller every robot cycle and forwards each command the moment it arrives;
   its cycle runs the frame watchdog;
-* **recorder** (optional) -- writes every product it is subscribed to.
+* **recorder** (optional) -- writes every product it is subscribed to; a write that
+  fails (a full disk) is the fault ``recorder``: the robot stops, the recording ends
+  there and :attr:`Runtime.record_failed` is set.
 
 No stage sleeps on a timer waiting for another's output: each waits on its
 input's arrival. By default (``threads="pipeline"``) perception and planner run
@@ -27,6 +29,7 @@ from __future__ import annotations
 import logging
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, Generic, Literal, Protocol, TypeVar
 
@@ -53,6 +56,9 @@ SHUTDOWN = "shutdown"
 
 STAGES = ("link", "camera", "perception", "planner", "recorder")
 """Stage names in start order (stopping goes the other way, the link last)."""
+
+RECORDER_DRAIN_S = 10.0
+"""Longest wait, at :meth:`Runtime.stop`, for the recorder to write what is queued, s."""
 
 REACTION_THREADS = ("link", "camera", "perception", "planner")
 """Stage threads on the reaction path: run under real-time scheduling where permitted
@@ -218,6 +224,9 @@ class Runtime:
         self._shutting_down = False
         self._switch_interval_s = sys.getswitchinterval()
         self.record_errors = 0
+        self.record_error: str | None = None
+        self.record_failed = threading.Event()
+        """Set when a write of the recorder failed (:attr:`record_error` says why)."""
 
     def _died(self, name: str, exc: BaseException) -> None:
         self.fence.supervisor.raise_fault(
@@ -332,7 +341,11 @@ class Runtime:
         unsubscribe()
         for name in ("camera", "perception", "planner", "recorder", "link"):
             if self.stage_running(name):
-                self.stop_stage(name, timeout_s)
+                # The robot stands by now: the recorder may take longer to write what is
+                # queued, so the recording ends with the run's last products.
+                self.stop_stage(
+                    name, max(timeout_s, RECORDER_DRAIN_S) if name == "recorder" else timeout_s
+                )
         if self.recorder is not None:
             self.recorder.close()
         self.source.disconnect()
@@ -435,20 +448,37 @@ class Runtime:
             "event": event,
             "truth": truth,
         }
+        stopping_since = 0.0
         while True:
             with self._record_cond:
                 self._record_cond.wait_for(lambda: bool(self._records) or stop.is_set())
                 batch, self._records = self._records, []
-            for entry in batch:
+            if not batch and stop.is_set():
+                break  # stopped with nothing left: what came while the last batch was
+                # written is written too, so the recording ends with the run's last products
+            for k, entry in enumerate(batch):
+                if stop.is_set():
+                    stopping_since = stopping_since or time.monotonic()
+                    if time.monotonic() - stopping_since > RECORDER_DRAIN_S / 2:
+                        # Far behind: the run must end; the file is finished with what it has.
+                        log.warning(
+                            "recorder left %d products unwritten at the stop", len(batch) - k
+                        )
+                        return
+                if self.record_failed.is_set():
+                    break  # the recording ended at its failure: nothing more is written
                 try:
                     writers[entry.name](entry)
-                except Exception:
-                    # The recording is a record, not a safeguard: the fence keeps running.
+                except Exception as exc:
+                    # A recording asked for and not kept is a fault, not a note in a log:
+                    # the robot stops with the reason and the run can end with it.
                     self.record_errors += 1
-                    if self.record_errors == 1:
-                        log.exception("recorder failed writing %s", entry.name)
-            if stop.is_set():
-                break
+                    self.record_error = f"recording failed writing {entry.name}: {exc}"
+                    log.error("%s", self.record_error)
+                    self.fence.supervisor.raise_fault(
+                        "recorder", self.record_error, self.fence.clock.now()
+                    )
+                    self.record_failed.set()
 
     @property
     def frames_skipped(self) -> int:
