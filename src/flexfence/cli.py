@@ -701,6 +701,19 @@ def run(
             "--record", help="Record frames, results, robot states, commands, events to MCAP."
         ),
     ] = None,
+    dashboard: Annotated[
+        bool | None,
+        typer.Option(
+            "--dashboard/--no-dashboard",
+            help="Serve the live dashboard (default: on, off with --headless; docs/dashboard.md).",
+        ),
+    ] = None,
+    dashboard_host: Annotated[
+        str, typer.Option(help="Address the dashboard listens on (not loopback: a warning).")
+    ] = "127.0.0.1",
+    dashboard_port: Annotated[
+        int, typer.Option(help="Port of the dashboard (0: a free one).")
+    ] = 8765,
 ) -> None:
     """Run the fence live: simulated cell, controller over TCP, camera, perception, planner."""
     import threading
@@ -758,7 +771,10 @@ def run(
         recorder=recorder,
     )
     done = threading.Event()
+    server = None
     try:
+        if dashboard if dashboard is not None else not headless:
+            server = _start_dashboard(live, data, dashboard_host, dashboard_port)
         live.start()
         if headless:
             done.wait(seconds)
@@ -767,7 +783,9 @@ def run(
     except KeyboardInterrupt:
         typer.echo("\nCtrl-C: stopping the robot, then everything else", err=True)
     finally:
-        live.stop()
+        live.stop()  # the robot first, then everything else
+        if server is not None:
+            server.stop()
     summary = live.summary()
     summary["progress_relative_to_empty"] = _relative_to_empty(summary, cfg, spec, run_seed)
     if record_to is not None:
@@ -777,6 +795,77 @@ def run(
         typer.echo(json.dumps(summary, sort_keys=True))
     else:
         _print_run_summary(summary)
+
+
+def _start_dashboard(live: Any, data: Any, host: str, port: int) -> Any:
+    """Serve the dashboard of ``live`` on a thread; prints its URL and the operator token."""
+    from flexfence.dashboard.publisher import Publisher
+    from flexfence.dashboard.server import Dashboard, DashboardServer
+    from flexfence.dashboard.sources import LiveSource
+
+    publisher = Publisher().attach(live.exchange)
+    dashboard = Dashboard(LiveSource.of_live_run(live, publisher, data))
+    try:
+        server = DashboardServer(dashboard, host, port).start()
+    except BaseException:
+        publisher.detach()  # the caller stops the run
+        raise
+    _announce_dashboard(server)
+    return server
+
+
+def _announce_dashboard(server: Any) -> None:
+    token = server.dashboard.token
+    typer.echo(f"dashboard: {server.url}#token={token}", err=True)
+    typer.echo(f"operator token: {token}", err=True)
+
+
+# --- review ------------------------------------------------------------------------
+
+
+@app.command()
+def review(
+    recording: Annotated[Path, typer.Argument(help="MCAP recording (flexfence run --record).")],
+    config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
+    data_dir: Annotated[
+        Path,
+        typer.Option(
+            help="Calibration and background files of the recording's cameras, if kept "
+            "(the robot model's silhouette, the path and the 3-D points need them)."
+        ),
+    ] = Path(".flexfence"),
+    dashboard_host: Annotated[
+        str, typer.Option(help="Address the page listens on (not loopback: a warning).")
+    ] = "127.0.0.1",
+    dashboard_port: Annotated[int, typer.Option(help="Port of the page (0: a free one).")] = 8765,
+    seconds: Annotated[
+        float | None, typer.Option(help="Serve this long (default: until Ctrl-C).")
+    ] = None,
+) -> None:
+    """Open a recording in the dashboard: timeline of stops, play, step, layers, 3-D view."""
+    import time
+
+    from flexfence.dashboard.server import Dashboard, DashboardServer
+    from flexfence.dashboard.sources import ReviewSource
+
+    source = ReviewSource(recording, _load_config(config), data_dir=data_dir)
+    for note in source.notes:
+        typer.echo(note, err=True)
+    server = DashboardServer(Dashboard(source), dashboard_host, dashboard_port).start()
+    typer.echo(
+        f"reviewing {recording}: {source.timeline()['frames']} frames, "
+        f"{len(source.timeline()['marks'])} marks",
+        err=True,
+    )
+    _announce_dashboard(server)
+    try:
+        end = None if seconds is None else time.monotonic() + seconds
+        while end is None or time.monotonic() < end:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        typer.echo("", err=True)
+    finally:
+        server.stop()
 
 
 def _relative_to_empty(summary: dict[str, Any], cfg: Any, spec: Any, seed: int) -> float | None:

@@ -361,6 +361,20 @@ class LiveRun:
             return "contact latch reset by the operator"
         return self.planner.latch_reason or "reset refused"
 
+    def set_mode(self, mode: str) -> None:
+        """Switch the planner's mode while running (the dashboard's mode control); the next
+        planning cycle uses it. ``mode`` must be one of ``PLANNER_MODES``."""
+        from flexfence.runtime.components import PLANNER_MODES
+
+        if mode not in PLANNER_MODES:
+            raise ConfigError(f"mode must be one of {', '.join(PLANNER_MODES)}; got {mode!r}")
+        planner: Any = self.planner
+        if not hasattr(planner, "mode"):
+            raise ConfigError(f"the planner {type(planner).__name__} has no modes to switch")
+        planner.mode = mode  # one attribute, read once per planning cycle
+        self.mode = mode
+        log.info("planner mode set to %s", mode)
+
     def status(self) -> dict[str, Any]:
         s = self.fence.status()
         s["mode"] = self.mode
