@@ -6,7 +6,7 @@ SCENARIO ?= shift
 SECONDS ?=
 MODE ?=
 
-.PHONY: setup run test fuzz mutate bench clean
+.PHONY: setup browser run test fuzz mutate bench clean
 
 $(BIN)/flexfence: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,12 +16,16 @@ $(BIN)/flexfence: pyproject.toml
 
 setup: $(BIN)/flexfence
 
+## The dashboard's browser test drives the distribution's Chromium: installed when missing.
+browser:
+	@[ -x /usr/bin/chromium ] || (apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium)
+
 ## Run the fence live on the simulated cell until Ctrl-C (SECONDS=30: a bounded run).
 run: setup
 	$(BIN)/flexfence run --scenario $(SCENARIO) $(if $(MODE),--mode $(MODE)) $(if $(SECONDS),--seconds $(SECONDS))
 
 ## Lint, type-check and run every test.
-test: setup
+test: setup browser
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy

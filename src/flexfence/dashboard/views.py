@@ -235,8 +235,10 @@ def camera_layers(
         if goal is not None:
             r, c = _project(geometry, goal[None, :])[0]
             sub = [float(r), float(c)] if math.isfinite(r + c) else None
+    elif geometry.T_robot_camera is None:
+        notes["path"] = "no path drawn: needs the camera's calibration"
     else:
-        notes["path"] = "no planned path (needs the robot state and the calibration)"
+        notes["path"] = "no goal commanded (stopped, or the goal kept)"
     return {
         "id": frame.camera_id,
         "width": shape[1],

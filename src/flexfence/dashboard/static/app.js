@@ -206,7 +206,7 @@ for (const name of ["points", "objects", "robot", "separation", "unmonitored", "
 }
 for (const input of document.querySelectorAll("#scene-layers input")) {
   groups[input.dataset.scene].visible = input.checked;
-  input.onchange = () => { groups[input.dataset.scene].visible = input.checked; };
+  input.onchange = () => { groups[input.dataset.scene].visible = input.checked; render(); };
 }
 
 function floats(b64) {
@@ -237,28 +237,37 @@ const robotMaterial = new THREE.MeshStandardMaterial({ color: 0x4caf50, transpar
 
 function resize() {
   const w = container.clientWidth, h = container.clientHeight;
-  renderer.setSize(w, h);
+  renderer.setSize(w, h, false); // the canvas's CSS size stays the container's
   camera3.aspect = w / h;
   camera3.updateProjectionMatrix();
 }
-window.addEventListener("resize", resize);
+// Drawn when something changed (a frame, the view moved), not 60 times a second.
+let renderQueued = false;
+function render() {
+  if (renderQueued) return;
+  renderQueued = true;
+  requestAnimationFrame(() => { renderQueued = false; renderer.render(scene3, camera3); });
+}
+orbit.addEventListener("change", render);
+window.addEventListener("resize", () => { resize(); render(); });
 resize();
-(function animate() {
-  requestAnimationFrame(animate);
-  renderer.render(scene3, camera3);
-})();
+render();
 
 function drawStatic(st) {
   clear(groups.zones);
   const z = st.zones;
+  // each field: a ring on the floor and one at the top, joined by a few verticals
   for (const [r, color] of [[z.protective_m, 0xe53935], [z.warning_m, 0xffb300]]) {
-    const c = new THREE.Mesh(
-      new THREE.CylinderGeometry(r, r, z.height_m, 48, 1, true),
-      new THREE.MeshBasicMaterial({ color, wireframe: true, transparent: true, opacity: 0.25 }),
-    );
-    c.rotation.x = Math.PI / 2;
-    c.position.z = z.height_m / 2;
-    groups.zones.add(c);
+    const material = new THREE.LineBasicMaterial({ color, transparent: true, opacity: 0.6 });
+    const ring = [];
+    for (let i = 0; i <= 64; i++) { const a = (2 * Math.PI * i) / 64; ring.push([r * Math.cos(a), r * Math.sin(a)]); }
+    for (const h of [0, z.height_m]) groups.zones.add(line(ring.map(([x, y]) => [x, y, h]), color));
+    const verticals = [];
+    for (let i = 0; i < 8; i++) {
+      const a = (2 * Math.PI * i) / 8;
+      verticals.push(new THREE.Vector3(r * Math.cos(a), r * Math.sin(a), 0), new THREE.Vector3(r * Math.cos(a), r * Math.sin(a), z.height_m));
+    }
+    groups.zones.add(new THREE.LineSegments(new THREE.BufferGeometry().setFromPoints(verticals), material));
   }
   for (const cam of st.cameras) {
     const m = new THREE.Mesh(new THREE.SphereGeometry(0.06), new THREE.MeshBasicMaterial({ color: 0xffffff }));
@@ -280,6 +289,7 @@ function drawStatic(st) {
     }
     groups.monitored.add(pointsOf(floats(st.monitored_shell), 0x43a047, st.voxel_m * 0.6, 0.5));
   }
+  render();
 }
 
 function drawScene(s) {
@@ -308,7 +318,10 @@ function drawScene(s) {
   }
   const fmt = (v) => (v === null || v === undefined ? "-" : `${v.toFixed(3)} m`);
   $("scene-label").textContent = `separation ${fmt(s.separation_m)} | required ${fmt(s.required_m)}`;
+  state.capsules = groups.robot.children.length;
+  state.points = groups.points.children.reduce((n, p) => n + p.geometry.attributes.position.count, 0);
   state.sceneUpdates += 1;
+  render();
 }
 
 // --- status ---------------------------------------------------------------------------
