@@ -729,6 +729,7 @@ def run(
         raise ConfigError(f"--mode must be one of {', '.join(PLANNER_MODES)}; got {mode!r}")
     if seconds is not None and seconds <= 0:
         raise ConfigError(f"--seconds must be positive, got {seconds}")
+    _check_port(dashboard_port)
     address = parse_host_port(robot) if robot is not None else None
     spec = (
         load_scenario_file(scenario_file)
@@ -797,6 +798,11 @@ def run(
         _print_run_summary(summary)
 
 
+def _check_port(port: int) -> None:
+    if not 0 <= port < 65536:
+        raise ConfigError(f"--dashboard-port must be 0-65535 (0: a free one), got {port}")
+
+
 def _start_dashboard(live: Any, data: Any, host: str, port: int) -> Any:
     """Serve the dashboard of ``live`` on a thread; prints its URL and the operator token."""
     from flexfence.dashboard.publisher import Publisher
@@ -804,7 +810,7 @@ def _start_dashboard(live: Any, data: Any, host: str, port: int) -> Any:
     from flexfence.dashboard.sources import LiveSource
 
     publisher = Publisher().attach(live.exchange)
-    dashboard = Dashboard(LiveSource.of_live_run(live, publisher, data))
+    dashboard = Dashboard(LiveSource.of_live_run(live, publisher, data)).prepare()
     try:
         server = DashboardServer(dashboard, host, port).start()
     except BaseException:
@@ -848,10 +854,13 @@ def review(
     from flexfence.dashboard.server import Dashboard, DashboardServer
     from flexfence.dashboard.sources import ReviewSource
 
+    _check_port(dashboard_port)
+    if seconds is not None and seconds <= 0:
+        raise ConfigError(f"--seconds must be positive, got {seconds}")
     source = ReviewSource(recording, _load_config(config), data_dir=data_dir)
     for note in source.notes:
         typer.echo(note, err=True)
-    server = DashboardServer(Dashboard(source), dashboard_host, dashboard_port).start()
+    server = DashboardServer(Dashboard(source).prepare(), dashboard_host, dashboard_port).start()
     typer.echo(
         f"reviewing {recording}: {source.timeline()['frames']} frames, "
         f"{len(source.timeline()['marks'])} marks",

@@ -14,17 +14,18 @@ A Starlette application served by uvicorn on a thread of its own
   token (header ``X-Operator-Token``), random per run and printed at start; a
   request without it, or with another, gets 403 and changes nothing.
 
-Encoding runs on one worker thread at a lowered scheduling priority (nice 10), so
-the fence's stages get the cores first.
+Encoding runs on one worker thread, at most :data:`MIN_PERIOD_S` apart per page. It
+runs at the process's ordinary priority: a lowered one would let the thread be
+descheduled while it holds the interpreter lock, and the stages would wait for it.
+The static scene (zones, monitored space) is made once, before the run starts
+(:meth:`Dashboard.prepare`).
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
-import os
 import secrets
 import threading
 import time
@@ -32,6 +33,8 @@ from collections.abc import Collection
 from concurrent.futures import ThreadPoolExecutor
 from importlib import resources
 from typing import Any
+
+import numpy as np
 
 from flexfence.dashboard.sources import ControlError, LiveSource, ReviewSource
 from flexfence.dashboard.views import LAYERS, camera_layers, scene
@@ -42,21 +45,14 @@ log = logging.getLogger(__name__)
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 TOKEN_HEADER = "X-Operator-Token"
-NICE = 10
-"""Niceness of the dashboard's threads (Linux: per thread)."""
 POLL_S = 0.02
 """How often a waiting live request looks for a new frame, s."""
-MIN_PERIOD_S = 0.2
-"""Live frames go to a browser at most this often (5 per second), s."""
+MIN_PERIOD_S = 0.25
+"""Live frames go to a browser at most this often (4 per second), s."""
 STATUS_PERIOD_S = 0.5
 """The live status (percentiles over every sample) is recomputed at most this often, s."""
 
 Source = LiveSource | ReviewSource
-
-
-def _lower_priority() -> None:
-    with contextlib.suppress(OSError, AttributeError):  # not Linux, or not permitted
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
 
 
 def is_loopback(host: str) -> bool:
@@ -74,12 +70,45 @@ class Dashboard:
     def __init__(self, source: Source, token: str | None = None) -> None:
         self.source = source
         self.token = token or new_token()
-        self.executor = ThreadPoolExecutor(
-            max_workers=1, thread_name_prefix="flexfence-dashboard", initializer=_lower_priority
-        )
+        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flexfence-dashboard")
         self._status: tuple[float, dict[str, Any]] | None = None
         self.frames_sent = 0
         self.app = self._build()
+
+    def prepare(self) -> Dashboard:
+        """Make the static scene now (it is sent to every page that connects)."""
+        self.source.static()
+        return self
+
+    def warm_up(self) -> None:
+        """Run the layers and scene once on the cameras' backgrounds (first calls of
+        numpy's, OpenCV's and the robot model's code paths), before the fence starts."""
+        from flexfence.dashboard.views import FrameView
+        from flexfence.frames import Frame
+        from flexfence.robot import kinematics
+        from flexfence.robot.state import RobotState
+
+        geometries = [g for g in self.source.geometries if g.background_m is not None]
+        if not geometries:
+            return
+        frames = [
+            Frame(
+                distance=np.ascontiguousarray(g.background_m, np.float32),
+                amplitude=np.zeros(g.camera.shape, np.uint16),
+                timestamp=0.0,
+                camera_id=g.camera.camera_id,
+            )
+            for g in geometries
+        ]
+        q = np.zeros(kinematics.N_AXES)
+        state = RobotState(t_s=0.0, q_rad=q, T_base_tcp=kinematics.forward(self.source.arm, q))
+        view = FrameView(seq=0, t_s=0.0, frames=frames, results=[None] * len(frames), state=state)
+        try:
+            for k, g in enumerate(geometries):
+                camera_layers(view, k, g, self.source.config, self.source.arm)
+            json.dumps(scene(view, geometries, self.source.arm))
+        except Exception:  # a warm-up is no test of the data
+            log.debug("dashboard warm-up raised", exc_info=True)
 
     # -- messages ----------------------------------------------------------------
 
@@ -300,7 +329,6 @@ class DashboardServer:
         self._server = uvicorn.Server(config)
 
         def serve() -> None:
-            _lower_priority()
             try:
                 self._server.run(sockets=[sock])
             except BaseException as exc:  # reported by stop(); the fence does not depend on it
@@ -314,7 +342,23 @@ class DashboardServer:
             time.sleep(0.02)
         if not self._server.started:
             raise ConfigError(f"the dashboard did not start on {self.host}:{self.port}")
+        self._warm_up()
         return self
+
+    def _warm_up(self) -> None:
+        """One WebSocket connection of our own before the fence starts: the server's lazy
+        imports and first calls (hundreds of milliseconds, holding the interpreter) are
+        paid now, not by the first frames of the run when a page connects."""
+        from websockets.sync.client import connect
+
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        host = "[::1]" if host == "::" else f"[{host}]" if ":" in host else host
+        try:
+            with connect(f"ws://{host}:{self.port}/ws", max_size=None, open_timeout=10) as ws:
+                ws.recv(timeout=10)
+        except Exception:  # the page will show what is wrong; the fence does not depend on it
+            log.debug("dashboard warm-up connection failed", exc_info=True)
+        self.dashboard.warm_up()
 
     def stop(self, timeout_s: float = 3.0) -> None:
         if self._server is not None:

@@ -136,6 +136,7 @@ class LiveSource:
     controls: what the buttons act on.
     space: the monitored-space model, or None.
     path: returns the planner's current evasion path, float64 (K, 2) robot frame, or None.
+    t0_s: returns the run's start on the events' clock (the log shows times since it).
     """
 
     kind = "live"
@@ -151,6 +152,7 @@ class LiveSource:
         space: Any = None,
         path: Callable[[], Any] | None = None,
         arm: kinematics.ArmModel | None = None,
+        t0_s: Callable[[], float] | None = None,
     ) -> None:
         self.publisher = publisher
         self.config = config
@@ -161,6 +163,7 @@ class LiveSource:
         self._path = path
         self.arm = arm or kinematics.default_arm()
         self._static: dict[str, Any] | None = None
+        self._t0_s = t0_s
 
     @classmethod
     def of_live_run(cls, live: Any, publisher: Publisher, data: Any) -> LiveSource:
@@ -192,6 +195,7 @@ class LiveSource:
             space=getattr(perception, "monitored_space", None),
             path=path,
             arm=arm,
+            t0_s=lambda: float(live.started_s),
         )
 
     def static(self) -> dict[str, Any]:
@@ -227,8 +231,13 @@ class LiveSource:
         )
 
     def status(self) -> dict[str, Any]:
+        """The status dict with the last 100 events, their times since ``t0_s``."""
         s = self._status()
-        s["events"] = [e.__dict__ for e in list(self.publisher.events)[-100:]]
+        t0 = self._t0_s() if self._t0_s is not None else 0.0
+        s["events"] = [
+            {"t_s": e.t_s - t0, "kind": e.kind, "text": e.text, "level": e.level}
+            for e in list(self.publisher.events)[-100:]
+        ]
         return s
 
 
