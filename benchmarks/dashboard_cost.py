@@ -34,18 +34,19 @@ def _client(url: str, stop: threading.Event, got: list[int]) -> None:
     from websockets.sync.client import connect
 
     ws_url = url.replace("http://", "ws://").split("#")[0] + "ws"
-    with connect(ws_url, max_size=None) as ws:
-        ws.recv()  # the static scene
-        while not stop.is_set():
-            ws.send(json.dumps({"want": "frame", "layers": list(LAYERS)}))
-            try:
-                message = json.loads(ws.recv(timeout=2.0))
-            except TimeoutError:
-                continue
-            except ConnectionClosed:  # the run ended
-                return
-            if message.get("type") == "frame":
-                got.append(int(message["seq"]))
+    try:
+        with connect(ws_url, max_size=None) as ws:
+            ws.recv()  # the static scene
+            while not stop.is_set():
+                ws.send(json.dumps({"want": "frame", "layers": list(LAYERS)}))
+                try:
+                    message = json.loads(ws.recv(timeout=2.0))
+                except TimeoutError:
+                    continue
+                if message.get("type") == "frame":
+                    got.append(int(message["seq"]))
+    except ConnectionClosed:  # the run ended
+        return
 
 
 def one_run(seconds: float, data_dir: Path, dashboard: bool) -> tuple[dict[str, Any], int]:

@@ -755,27 +755,35 @@ def run(
     )
     for note in data.notes:
         typer.echo(note, err=True)
+    server = None
+    if dashboard if dashboard is not None else not headless:
+        server = _start_dashboard(cfg, data, dashboard_host, dashboard_port)
     recorder = None
     if record_to is not None:
         from flexfence.sensors.mcap_recording import McapRecorder
 
         recorder = McapRecorder(record_to).open()
-    live = LiveRun(
-        cfg,
-        spec,
-        seed=run_seed,
-        mode=run_mode,
-        data=data,
-        robot=address,
-        exchange=exchange,
-        clock=clock,
-        recorder=recorder,
-    )
-    done = threading.Event()
-    server = None
     try:
-        if dashboard if dashboard is not None else not headless:
-            server = _start_dashboard(live, data, dashboard_host, dashboard_port)
+        live = LiveRun(
+            cfg,
+            spec,
+            seed=run_seed,
+            mode=run_mode,
+            data=data,
+            robot=address,
+            exchange=exchange,
+            clock=clock,
+            recorder=recorder,
+        )
+    except BaseException:
+        if server is not None:
+            server.stop()
+        raise
+    done = threading.Event()
+    try:
+        if server is not None:
+            server.dashboard.source.attach_run(live)
+            server.dashboard.prepare()
         live.start()
         if headless:
             done.wait(seconds)
@@ -803,19 +811,13 @@ def _check_port(port: int) -> None:
         raise ConfigError(f"--dashboard-port must be 0-65535 (0: a free one), got {port}")
 
 
-def _start_dashboard(live: Any, data: Any, host: str, port: int) -> Any:
-    """Serve the dashboard of ``live`` on a thread; prints its URL and the operator token."""
-    from flexfence.dashboard.publisher import Publisher
+def _start_dashboard(cfg: Any, data: Any, host: str, port: int) -> Any:
+    """Serve the dashboard of the live run still to be built, on a thread (its start-up
+    paid before the controller's connection opens); prints its URL and the token."""
     from flexfence.dashboard.server import Dashboard, DashboardServer
     from flexfence.dashboard.sources import LiveSource
 
-    publisher = Publisher().attach(live.exchange)
-    dashboard = Dashboard(LiveSource.of_live_run(live, publisher, data)).prepare()
-    try:
-        server = DashboardServer(dashboard, host, port).start()
-    except BaseException:
-        publisher.detach()  # the caller stops the run
-        raise
+    server = DashboardServer(Dashboard(LiveSource.for_cell(cfg, data)), host, port).start()
     _announce_dashboard(server)
     return server
 

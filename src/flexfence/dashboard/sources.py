@@ -62,6 +62,22 @@ class Controls:
         raise not_built("jogging the robot from the dashboard")
 
 
+class StartingControls(Controls):
+    """The controls while the live run is being built: each refused (409)."""
+
+    def _starting(self) -> ControlError:
+        return ControlError(409, "the fence is starting: try again in a moment")
+
+    def reset_contact(self) -> str:
+        raise self._starting()
+
+    def set_mode(self, mode: str) -> str:
+        raise self._starting()
+
+    def set_stage(self, name: str, running: bool) -> str:
+        raise self._starting()
+
+
 class LiveRunControls(Controls):
     """The controls of a :class:`~flexfence.runtime.run.LiveRun`.
 
@@ -166,18 +182,37 @@ class LiveSource:
         self._t0_s = t0_s
 
     @classmethod
-    def of_live_run(cls, live: Any, publisher: Publisher, data: Any) -> LiveSource:
-        """The source of a running :class:`~flexfence.runtime.run.LiveRun` (``data``: its
-        :class:`~flexfence.runtime.run.DataFiles`)."""
+    def for_cell(cls, config: CellConfig, data: Any) -> LiveSource:
+        """The source of a live run of ``config`` still to be built (:meth:`attach_run`
+        connects it): the cameras perception uses with ``data``'s files (a
+        :class:`~flexfence.runtime.run.DataFiles`). Until then the status says
+        ``starting`` and the controls refuse."""
+        from flexfence.runtime.components import perceiving_cameras
+        from flexfence.sim.camera import camera_model_from_config
+
+        cameras = [
+            camera_model_from_config(config.cameras[k]) for k in perceiving_cameras(config, None)
+        ]
+        return cls(
+            Publisher(),
+            config,
+            _geometries(cameras, data.calibrations, data.backgrounds),
+            status=lambda: {"mode": "starting", "stop_reason": "the fence is starting"},
+            controls=StartingControls(),
+        )
+
+    def attach_run(self, live: Any) -> LiveSource:
+        """Show the :class:`~flexfence.runtime.run.LiveRun` ``live``: its exchange, status,
+        controls, monitored space and planned path."""
         perception = None if live.fence.perception is None else live.fence.perception.perception
         pipelines = getattr(perception, "pipelines", None) or (
             () if perception is None else (perception,)
         )
-        cameras = [p.camera for p in pipelines] or [live.fence.camera_model]
-        arm = getattr(pipelines[0], "arm", None) if pipelines else None
-
-        def status() -> dict[str, Any]:
-            return live_status(live)
+        if pipelines and getattr(pipelines[0], "arm", None) is not None:
+            self.arm = pipelines[0].arm
+        self.space = getattr(perception, "monitored_space", None)
+        self._static = None
+        publisher = self.publisher
 
         def path() -> Any:
             plan = getattr(live.planner, "last_plan", None)
@@ -186,17 +221,12 @@ class LiveSource:
         def changed(kind: str, text: str) -> None:
             publisher.log(live.clock.now(), kind, text, "info")
 
-        return cls(
-            publisher,
-            live.config,
-            _geometries(cameras, data.calibrations, data.backgrounds),
-            status=status,
-            controls=LiveRunControls(live, changed),
-            space=getattr(perception, "monitored_space", None),
-            path=path,
-            arm=arm,
-            t0_s=lambda: float(live.started_s),
-        )
+        self._path = path
+        self._t0_s = lambda: float(live.started_s)
+        self._status = lambda: live_status(live)
+        self.controls = LiveRunControls(live, changed)
+        publisher.attach(live.exchange)
+        return self
 
     def static(self) -> dict[str, Any]:
         if self._static is None:
