@@ -782,8 +782,7 @@ def run(
     done = threading.Event()
     try:
         if server is not None:
-            server.dashboard.source.attach_run(live)
-            server.dashboard.prepare()
+            server.source.attach_run(live).static()  # the static scene before the stages
         live.start()
         if headless:
             done.wait(seconds)
@@ -812,19 +811,19 @@ def _check_port(port: int) -> None:
 
 
 def _start_dashboard(cfg: Any, data: Any, host: str, port: int) -> Any:
-    """Serve the dashboard of the live run still to be built, on a thread (its start-up
-    paid before the controller's connection opens); prints its URL and the token."""
-    from flexfence.dashboard.server import Dashboard, DashboardServer
+    """Serve the dashboard of the live run still to be built from a process of its own
+    (started before the controller's connection opens); prints its URL and the token."""
+    from flexfence.dashboard.process import DashboardProcess
+    from flexfence.dashboard.server import new_token
     from flexfence.dashboard.sources import LiveSource
 
-    server = DashboardServer(Dashboard(LiveSource.for_cell(cfg, data)), host, port).start()
-    _announce_dashboard(server)
+    server = DashboardProcess(LiveSource.for_cell(cfg, data), host, port, new_token()).start()
+    _announce_dashboard(server.url, server.token)
     return server
 
 
-def _announce_dashboard(server: Any) -> None:
-    token = server.dashboard.token
-    typer.echo(f"dashboard: {server.url}#token={token}", err=True)
+def _announce_dashboard(url: str, token: str) -> None:
+    typer.echo(f"dashboard: {url}#token={token}", err=True)
     typer.echo(f"operator token: {token}", err=True)
 
 
@@ -868,7 +867,7 @@ def review(
         f"{len(source.timeline()['marks'])} marks",
         err=True,
     )
-    _announce_dashboard(server)
+    _announce_dashboard(server.url, server.dashboard.token)
     try:
         end = None if seconds is None else time.monotonic() + seconds
         while end is None or time.monotonic() < end:

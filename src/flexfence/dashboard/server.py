@@ -1,7 +1,8 @@
 """The dashboard's web server: the page, a WebSocket of frames, the operator's controls.
 
 A Starlette application served by uvicorn on a thread of its own
-(:class:`DashboardServer`). Routes:
+(:class:`DashboardServer`); for ``flexfence run`` that thread is in the dashboard's
+own process (:mod:`flexfence.dashboard.process`). Routes:
 
 * ``GET /`` -- the page; ``/static/...`` its scripts (three.js vendored, no CDN);
 * ``WS /ws`` -- the page asks ``{"want": "frame"}`` (live: the next new frame;
@@ -14,11 +15,8 @@ A Starlette application served by uvicorn on a thread of its own
   token (header ``X-Operator-Token``), random per run and printed at start; a
   request without it, or with another, gets 403 and changes nothing.
 
-Encoding runs on one worker thread, at most :data:`MIN_PERIOD_S` apart per page. It
-runs at the process's ordinary priority: a lowered one would let the thread be
-descheduled while it holds the interpreter lock, and the stages would wait for it.
-The static scene (zones, monitored space) is made once, before the run starts
-(:meth:`Dashboard.prepare`).
+Encoding runs on one worker thread, at most :data:`MIN_PERIOD_S` apart per page.
+The static scene (zones, monitored space) is made once (:meth:`Dashboard.prepare`).
 """
 
 from __future__ import annotations
@@ -36,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from flexfence.dashboard.sources import ControlError, LiveSource, ReviewSource
+from flexfence.dashboard.sources import ControlError, ReviewSource
 from flexfence.dashboard.views import LAYERS, camera_layers, scene
 from flexfence.errors import ConfigError
 
@@ -52,7 +50,10 @@ MIN_PERIOD_S = 0.25
 STATUS_PERIOD_S = 0.5
 """The live status (percentiles over every sample) is recomputed at most this often, s."""
 
-Source = LiveSource | ReviewSource
+Source = Any
+"""A :class:`LiveSource`, :class:`ReviewSource` or the dashboard process's proxy
+(:class:`~flexfence.dashboard.process.ProxySource`): ``kind``, ``config``,
+``geometries``, ``arm``, ``controls``, ``static()``, ``view()``, ``status()``."""
 
 
 def is_loopback(host: str) -> bool:
@@ -119,6 +120,9 @@ class Dashboard:
         if self._status is None or now - self._status[0] > STATUS_PERIOD_S:
             self._status = (now, self.source.status())
         return self._status[1]
+
+    def _seq(self) -> int:
+        return int(self.source.seq)
 
     def frame_message(
         self, index: int | None = None, layers: Collection[str] = LAYERS
@@ -235,15 +239,16 @@ class Dashboard:
                         if not isinstance(wanted, list)
                         else [name for name in LAYERS if name in wanted]
                     )
-                    if isinstance(self.source, LiveSource):
+                    if self.source.kind == "live":
                         # The browser asked: the newest frame it has not had yet, at most
-                        # one per MIN_PERIOD_S.
+                        # one per MIN_PERIOD_S (a source in another process answers seq
+                        # after a wait of its own: asked off the event loop).
                         wait = last + MIN_PERIOD_S - time.monotonic()
                         if wait > 0:
                             await asyncio.sleep(wait)
-                        while self.source.seq == sent:
+                        while (seq := await loop.run_in_executor(self.executor, self._seq)) == sent:
                             await asyncio.sleep(POLL_S)
-                        sent = self.source.seq
+                        sent = seq
                         last = time.monotonic()
                     message = await loop.run_in_executor(
                         self.executor, self.frame_message, index, layers
