@@ -234,10 +234,18 @@ def test_review_page(run: Run, browser: Any, artifacts: Path) -> None:
         page.click("#btn-play")
         page.wait_for_function("window.flexfence.index >= 5", timeout=TIMEOUT_MS)
         page.click("#btn-play")
-        page.wait_for_timeout(400)
-        paused = page.evaluate("window.flexfence.index")
-        page.wait_for_timeout(600)
+        # Paused: the frame shown stays (a frame already on its way may still arrive).
+        paused = -1
+        for _ in range(20):
+            page.wait_for_timeout(500)
+            now = page.evaluate("window.flexfence.index")
+            if now == paused:
+                break
+            paused = now
+        assert paused >= 5
+        page.wait_for_timeout(1000)
         assert page.evaluate("window.flexfence.index") == paused
+        assert page.inner_text("#btn-play") == "play"
         # Step frame by frame.
         page.click("#btn-next")
         page.wait_for_function(f"window.flexfence.index === {paused + 1}", timeout=TIMEOUT_MS)

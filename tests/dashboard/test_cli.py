@@ -6,6 +6,7 @@ import json
 import re
 import subprocess
 import sys
+import time
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -58,10 +59,17 @@ def test_run_serves_the_dashboard_and_prints_url_and_token(run: Run, tmp_path: P
             token = m.group(1)
             break
     assert url is not None and token is not None, "".join(lines)
-    with connect(url.replace("http://", "ws://") + "ws", max_size=None) as ws:
-        static = json.loads(ws.recv(timeout=60))
-        assert static["type"] == "static" and static["kind"] == "live"
-        assert static["voxel_m"] > 0  # the monitored-space model of the live run
+    ws_url = url.replace("http://", "ws://") + "ws"
+    for _ in range(120):  # while the run is being built the page is told to come back
+        with connect(ws_url, max_size=None) as ws:
+            static = json.loads(ws.recv(timeout=60))
+        if not static.get("starting"):
+            break
+        time.sleep(0.5)
+    assert static["type"] == "static" and static["kind"] == "live"
+    assert static["voxel_m"] > 0  # the monitored-space model of the live run
+    with connect(ws_url, max_size=None) as ws:
+        ws.recv(timeout=60)
         frame = None
         for _ in range(50):
             ws.send(json.dumps({"want": "frame"}))

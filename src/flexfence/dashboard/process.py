@@ -173,9 +173,12 @@ class ProxySource:
         return dict(answer[1]) if answer[0] == "status" else {}
 
     def static(self) -> dict[str, Any]:
-        if self._static is None:
-            self._static = dict(self.ask(("static",))[1])
-        return self._static
+        if self._static is not None:
+            return self._static
+        static = dict(self.ask(("static",))[1])
+        if not static.get("starting"):
+            self._static = static
+        return static
 
 
 def _child(conn: Any, ready: Any, config: Any, geometries: Any, arm: Any, token: str,

@@ -180,6 +180,7 @@ class LiveSource:
         self.arm = arm or kinematics.default_arm()
         self._static: dict[str, Any] | None = None
         self._t0_s = t0_s
+        self.attached = True
 
     @classmethod
     def for_cell(cls, config: CellConfig, data: Any) -> LiveSource:
@@ -193,13 +194,15 @@ class LiveSource:
         cameras = [
             camera_model_from_config(config.cameras[k]) for k in perceiving_cameras(config, None)
         ]
-        return cls(
+        source = cls(
             Publisher(),
             config,
             _geometries(cameras, data.calibrations, data.backgrounds),
             status=lambda: {"mode": "starting", "stop_reason": "the fence is starting"},
             controls=StartingControls(),
         )
+        source.attached = False
+        return source
 
     def attach_run(self, live: Any) -> LiveSource:
         """Show the :class:`~flexfence.runtime.run.LiveRun` ``live``: its exchange, status,
@@ -226,9 +229,14 @@ class LiveSource:
         self._status = lambda: live_status(live)
         self.controls = LiveRunControls(live, changed)
         publisher.attach(live.exchange)
+        self.attached = True
         return self
 
     def static(self) -> dict[str, Any]:
+        """The static scene; while the run is being built (:meth:`for_cell`) one without
+        the monitored space, marked ``starting`` (the page connects again)."""
+        if not self.attached:
+            return {"starting": True, **static_scene(self.config, None, self.geometries)}
         if self._static is None:
             self._static = static_scene(self.config, self.space, self.geometries)
         return self._static

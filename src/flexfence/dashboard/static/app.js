@@ -6,7 +6,7 @@ import { OrbitControls } from "/static/vendor/OrbitControls.js";
 
 const $ = (id) => document.getElementById(id);
 const state = {
-  kind: null, frames: 0, sceneUpdates: 0, index: 0, count: 0, playing: false,
+  kind: null, frames: 0, sceneUpdates: 0, index: 0, want: 0, count: 0, playing: false,
   lastSeq: null, review: null, static: null, stages: {},
 };
 window.flexfence = state; // read by the browser test and handy in the console
@@ -393,17 +393,24 @@ function drawTimeline(review) {
     go(k);
   };
 }
+// state.index: the frame shown; state.want: the frame asked for (clicks may run ahead)
 function go(k) {
-  state.index = Math.max(0, Math.min(state.count - 1, k));
+  state.want = Math.max(0, Math.min(state.count - 1, k));
   ask();
 }
+function pause() {
+  if (state.playing) state.want = state.index; // the next frame of the play is not wanted
+  state.playing = false;
+  $("btn-play").textContent = "play";
+}
 $("btn-play").onclick = () => {
-  state.playing = !state.playing;
-  $("btn-play").textContent = state.playing ? "pause" : "play";
-  if (state.playing) { if (state.index >= state.count - 1) state.index = 0; ask(); }
+  if (state.playing) { pause(); return; }
+  state.playing = true;
+  $("btn-play").textContent = "pause";
+  go(state.index >= state.count - 1 ? 0 : state.index + 1);
 };
-$("btn-next").onclick = () => { state.playing = false; $("btn-play").textContent = "play"; go(state.index + 1); };
-$("btn-prev").onclick = () => { state.playing = false; $("btn-play").textContent = "play"; go(state.index - 1); };
+$("btn-next").onclick = () => { pause(); go(state.want + 1); };
+$("btn-prev").onclick = () => { pause(); go(state.want - 1); };
 
 // --- the socket --------------------------------------------------------------------------
 let socket = null, busy = false;
@@ -412,7 +419,7 @@ function ask() {
   busy = true;
   const layers = layerNames.filter(layerOn);
   const request = { want: "frame", layers };
-  if (state.kind === "review") request.index = state.index;
+  if (state.kind === "review") request.index = state.want;
   socket.send(JSON.stringify(request));
 }
 function connect() {
@@ -425,6 +432,11 @@ function connect() {
   };
   socket.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
+    if (msg.type === "static" && msg.starting) {
+      $("banner").textContent = "the fence is starting";
+      socket.close(); // connects again in a second
+      return;
+    }
     if (msg.type === "static") {
       state.kind = msg.kind;
       state.static = msg;
@@ -447,9 +459,10 @@ function connect() {
       $("frame-index").textContent = `frame ${msg.index + 1} of ${state.count}, t ${msg.status.t_s.toFixed(2)} s`;
       const span = Math.max(state.review.duration_s, 1e-6);
       $("timeline-cursor").style.left = `${(100 * msg.status.t_s) / span}%`;
-      if (state.playing) {
-        if (state.index < state.count - 1) { state.index += 1; setTimeout(ask, 100); }
-        else { state.playing = false; $("btn-play").textContent = "play"; }
+      if (state.want !== state.index) ask(); // a click came while this frame was on its way
+      else if (state.playing) {
+        if (state.index < state.count - 1) { state.want = state.index + 1; setTimeout(ask, 100); }
+        else pause();
       }
     } else {
       requestAnimationFrame(ask);
