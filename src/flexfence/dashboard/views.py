@@ -420,16 +420,42 @@ def static_scene(
         return out
     from scipy import ndimage
 
+    unmonitored = np.asarray(space.unmonitored, bool)
+    reachable = np.asarray(space.unmonitored_reachable, bool)
+    monitored = np.asarray(space.monitored, bool)
+    # Coarser display voxels until few enough for a browser without a GPU: a display
+    # voxel is unmonitored when any voxel in it is (never shows less than there is).
+    factor = 1
+    while int(unmonitored.sum()) > MAX_VOXELS and factor < 8:
+        unmonitored, reachable, monitored = (
+            _coarser(unmonitored, np.any),
+            _coarser(reachable, np.any),
+            _coarser(monitored, np.all),
+        )
+        factor *= 2
+    voxel_m = float(space.voxel_m) * factor
+
     def centres(mask: NDArray[np.bool_]) -> str:
         ijk = np.argwhere(mask).astype(np.float64)
-        return _floats(space.origin_m + (ijk + 0.5) * space.voxel_m)
+        return _floats(space.origin_m + (ijk + 0.5) * voxel_m)
 
-    monitored = np.asarray(space.monitored, bool)
     shell = monitored & ~ndimage.binary_erosion(monitored)
     out.update(
-        voxel_m=float(space.voxel_m),
-        unmonitored=centres(np.asarray(space.unmonitored, bool)),
-        reachable=centres(np.asarray(space.unmonitored_reachable, bool)),
+        voxel_m=voxel_m,
+        unmonitored=centres(unmonitored),
+        reachable=centres(reachable),
         monitored_shell=centres(shell),
     )
     return out
+
+
+MAX_VOXELS = 20_000
+"""Most unmonitored voxels the 3-D view draws (coarser display voxels beyond)."""
+
+
+def _coarser(mask: NDArray[np.bool_], reduce: Any) -> NDArray[np.bool_]:
+    """``mask`` (X, Y, Z) in blocks of 2x2x2, each ``reduce``d (``np.any``, ``np.all``)."""
+    pad = [(0, n % 2) for n in mask.shape]
+    m = np.pad(mask, pad, constant_values=reduce is np.all)
+    x, y, z = (n // 2 for n in m.shape)
+    return np.asarray(reduce(m.reshape(x, 2, y, 2, z, 2), axis=(1, 3, 5)))
