@@ -6,7 +6,7 @@ SCENARIO ?= shift
 SECONDS ?=
 MODE ?=
 
-.PHONY: setup run test fuzz mutate bench clean
+.PHONY: setup browser run test fuzz mutate bench clean
 
 $(BIN)/flexfence: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,12 +27,16 @@ $(VENV)/.test-extras: $(BIN)/flexfence
 	$(BIN)/python -m pip install --quiet -e '.[dev,realsense]'
 	touch $@
 
+## The dashboard's browser test drives the distribution's Chromium: installed when missing.
+browser:
+	@[ -x /usr/bin/chromium ] || (apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium)
+
 ## Run the fence live on the simulated cell until Ctrl-C (SECONDS=30: a bounded run).
 run: setup
 	$(BIN)/flexfence run --scenario $(SCENARIO) $(if $(MODE),--mode $(MODE)) $(if $(SECONDS),--seconds $(SECONDS))
 
 ## Lint, type-check and run every test.
-test: setup $(VENV)/.test-extras
+test: setup $(VENV)/.test-extras browser
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy

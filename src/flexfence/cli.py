@@ -810,6 +810,19 @@ def run(
             "(as cameras type 'replay'; docs/cameras.md).",
         ),
     ] = None,
+    dashboard: Annotated[
+        bool | None,
+        typer.Option(
+            "--dashboard/--no-dashboard",
+            help="Serve the live dashboard (default: on, off with --headless; docs/dashboard.md).",
+        ),
+    ] = None,
+    dashboard_host: Annotated[
+        str, typer.Option(help="Address the dashboard listens on (not loopback: a warning).")
+    ] = "127.0.0.1",
+    dashboard_port: Annotated[
+        int, typer.Option(help="Port of the dashboard (0: a free one).")
+    ] = 8765,
 ) -> None:
     """Run the fence live: simulated cell, controller over TCP, camera, perception, planner."""
 
@@ -828,6 +841,7 @@ def run(
         raise ConfigError(f"--foxglove must be a port 0..65535, got {foxglove}")
     _check_output("--record", record_to)
     _check_output("--data-dir", data_dir, folder=True)
+    _check_port(dashboard_port)
     address = parse_host_port(robot) if robot is not None else None
     spec = (
         load_scenario_file(scenario_file)
@@ -879,6 +893,9 @@ def run(
     )
     for note in data.notes:
         typer.echo(note, err=True)
+    server = None
+    if dashboard if dashboard is not None else not headless:
+        server = _start_dashboard(cfg, data, dashboard_host, dashboard_port)
     recorder = _run_recorder(record_to, foxglove, cfg, data, clock)
     # A stop asked for while the cell starts is kept and carried out once it has started:
     # an exception inside the start-up would leave the controller and the file half made.
@@ -903,6 +920,8 @@ def run(
         signal.signal(signal.SIGTERM, previous_sigterm)
         if recorder is not None:
             recorder.close()
+        if server is not None:
+            server.stop()
         raise
     signal.signal(signal.SIGINT, previous_sigint)
     signal.signal(signal.SIGTERM, _on_sigterm)
@@ -910,6 +929,8 @@ def run(
     if recorder is not None and recorder.scene is not None and space is not None:
         recorder.scene.show_monitored_space(space)
     try:
+        if server is not None:
+            server.source.attach_run(live).static()  # the static scene before the stages
         if asked:
             raise _Terminated() if asked[0] == signal.SIGTERM else KeyboardInterrupt()
         live.start()
@@ -924,7 +945,9 @@ def run(
     finally:
         # A second SIGTERM must not cut the orderly stop short (SIGKILL still ends it).
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        live.stop()
+        live.stop()  # the robot first, then everything else
+        if server is not None:
+            server.stop()
         signal.signal(signal.SIGTERM, previous_sigterm)
     summary = live.summary()
     failure = live.failure
@@ -982,6 +1005,79 @@ def _run_recorder(record_to: Path | None, port: int | None, cfg: Any, data: Any,
     except RecordingError as exc:
         recorder.close()
         raise ConfigError(f"--record {record_to}: {exc.strerror}") from None
+
+
+def _check_port(port: int) -> None:
+    if not 0 <= port < 65536:
+        raise ConfigError(f"--dashboard-port must be 0-65535 (0: a free one), got {port}")
+
+
+def _start_dashboard(cfg: Any, data: Any, host: str, port: int) -> Any:
+    """Serve the dashboard of the live run still to be built from a process of its own
+    (started before the controller's connection opens); prints its URL and the token."""
+    from flexfence.dashboard.process import DashboardProcess
+    from flexfence.dashboard.server import new_token
+    from flexfence.dashboard.sources import LiveSource
+
+    server = DashboardProcess(LiveSource.for_cell(cfg, data), host, port, new_token()).start()
+    _announce_dashboard(server.url, server.token)
+    return server
+
+
+def _announce_dashboard(url: str, token: str) -> None:
+    typer.echo(f"dashboard: {url}#token={token}", err=True)
+    typer.echo(f"operator token: {token}", err=True)
+
+
+# --- review ------------------------------------------------------------------------
+
+
+@app.command()
+def review(
+    recording: Annotated[Path, typer.Argument(help="MCAP recording (flexfence run --record).")],
+    config: Annotated[Path | None, typer.Option(help="Cell config TOML.")] = None,
+    data_dir: Annotated[
+        Path,
+        typer.Option(
+            help="Calibration and background files of the recording's cameras, if kept "
+            "(the robot model's silhouette, the path and the 3-D points need them)."
+        ),
+    ] = Path(".flexfence"),
+    dashboard_host: Annotated[
+        str, typer.Option(help="Address the page listens on (not loopback: a warning).")
+    ] = "127.0.0.1",
+    dashboard_port: Annotated[int, typer.Option(help="Port of the page (0: a free one).")] = 8765,
+    seconds: Annotated[
+        float | None, typer.Option(help="Serve this long (default: until Ctrl-C).")
+    ] = None,
+) -> None:
+    """Open a recording in the dashboard: timeline of stops, play, step, layers, 3-D view."""
+    import time
+
+    from flexfence.dashboard.server import Dashboard, DashboardServer
+    from flexfence.dashboard.sources import ReviewSource
+
+    _check_port(dashboard_port)
+    if seconds is not None and seconds <= 0:
+        raise ConfigError(f"--seconds must be positive, got {seconds}")
+    source = ReviewSource(recording, _load_config(config), data_dir=data_dir)
+    for note in source.notes:
+        typer.echo(note, err=True)
+    server = DashboardServer(Dashboard(source).prepare(), dashboard_host, dashboard_port).start()
+    typer.echo(
+        f"reviewing {recording}: {source.timeline()['frames']} frames, "
+        f"{len(source.timeline()['marks'])} marks",
+        err=True,
+    )
+    _announce_dashboard(server.url, server.dashboard.token)
+    try:
+        end = None if seconds is None else time.monotonic() + seconds
+        while end is None or time.monotonic() < end:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        typer.echo("", err=True)
+    finally:
+        server.stop()
 
 
 def _relative_to_empty(summary: dict[str, Any], cfg: Any, spec: Any, seed: int) -> float | None:
