@@ -765,6 +765,19 @@ class RobotConfig(_Frozen):
             raise ValueError(f"must be 'thesis' or the path of a .urdf file, got {value!r}")
         return value
 
+    @field_validator("allowed_clients", "monitor_clients")
+    @classmethod
+    def _addresses(cls, entries: tuple[str, ...]) -> tuple[str, ...]:
+        for entry in entries:
+            try:
+                ipaddress.ip_network(entry, strict=False)
+            except ValueError:
+                raise ValueError(
+                    f"{entry!r} is not an IP address or CIDR network (e.g. 127.0.0.1, "
+                    "192.168.0.0/24)"
+                ) from None
+        return entries
+
 
 class PlcConfig(_Frozen):
     """The safety output to a PLC over Modbus/TCP (docs/plc.md): the fence's verdict
@@ -795,19 +808,6 @@ class PlcConfig(_Frozen):
         "few periods longer.",
     )
     timeout_s: float = Field(0.5, gt=0.0, description="chosen: a write's reply timeout.")
-
-    @field_validator("allowed_clients", "monitor_clients")
-    @classmethod
-    def _addresses(cls, entries: tuple[str, ...]) -> tuple[str, ...]:
-        for entry in entries:
-            try:
-                ipaddress.ip_network(entry, strict=False)
-            except ValueError:
-                raise ValueError(
-                    f"{entry!r} is not an IP address or CIDR network (e.g. 127.0.0.1, "
-                    "192.168.0.0/24)"
-                ) from None
-        return entries
 
 
 class SimConfig(_Frozen):
