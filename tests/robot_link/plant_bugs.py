@@ -60,22 +60,22 @@ BUGS: list[tuple[str, str, str | list[Edit], str | None, list[str] | None]] = [
     (
         "flipped comparison: watchdog fires at exactly watchdog_s",
         C,
-        "if silent_s <= self.config.watchdog_s:",
-        "if silent_s < self.config.watchdog_s:",
+        "if silent_s <= self.watchdog_s:",
+        "if silent_s < self.watchdog_s:",
         [L + "test_link_faults.py"],
     ),
     (
         "flipped comparison: watchdog fires while the client talks",
         C,
-        "if silent_s <= self.config.watchdog_s:",
-        "if silent_s >= self.config.watchdog_s:",
+        "if silent_s <= self.watchdog_s:",
+        "if silent_s >= self.watchdog_s:",
         [L + "test_link_faults.py"],
     ),
     (
         "unit slip: WATCHDOG_MS reports seconds",
         C,
-        "return self.config.watchdog_s * 1000.0",
-        "return self.config.watchdog_s",
+        "return self.watchdog_s * 1000.0",
+        "return self.watchdog_s",
         [L + "test_link_doc.py", L + "test_link_config.py"],
     ),
     (
@@ -95,15 +95,15 @@ BUGS: list[tuple[str, str, str | list[Edit], str | None, list[str] | None]] = [
     (
         "re-arm does nothing: watchdog_fired never cleared",
         C,
-        "                conn.last_reply_s = self.clock.now()\n                conn.watchdog_fired = False\n",
-        "                conn.last_reply_s = self.clock.now()\n",
+        "                    conn.last_reply_s = self.clock.now()\n                    conn.watchdog_fired = False\n",
+        "                    conn.last_reply_s = self.clock.now()\n",
         [L + "test_link_faults.py"],
     ),
     (
         "watchdog clock from request arrival",
         C,
         [
-            ("                conn.last_reply_s = self.clock.now()\n", ""),
+            ("                    conn.last_reply_s = self.clock.now()\n", ""),
             (
                 "    def _answer(self, conn: _Connection, event: p.FrameEvent) -> p.Reply:\n        now = self.clock.now()\n",
                 "    def _answer(self, conn: _Connection, event: p.FrameEvent) -> p.Reply:\n        now = self.clock.now()\n        if conn is self._controller:\n            conn.last_reply_s = now\n",
@@ -111,6 +111,34 @@ BUGS: list[tuple[str, str, str | list[Edit], str | None, list[str] | None]] = [
         ],
         None,
         None,
+    ),
+    (
+        "a monitor's traffic feeds the controlling client's watchdog",
+        C,
+        "                if conn is self._controller:\n                    # The watchdog counts the client's silence from this reply, sent now.\n                    conn.last_reply_s = self.clock.now()\n                    conn.watchdog_fired = False\n",
+        "                if self._controller is not None:\n                    self._controller.last_reply_s = self.clock.now()\n                    self._controller.watchdog_fired = False\n",
+        [L + "test_link_flood.py"],
+    ),
+    (
+        "one connection's whole read answered in one step (no fairness)",
+        C,
+        "for start in range(0, len(events), REQUESTS_PER_STEP):",
+        "for start in range(0, len(events), 10**6):",
+        [L + "test_link_flood.py"],
+    ),
+    (
+        "idle connections never closed",
+        C,
+        "timeout = self.config.frame_timeout_s if partial else self.idle_timeout_s",
+        "timeout = self.config.frame_timeout_s if partial else None",
+        [L + "test_link_flood.py"],
+    ),
+    (
+        "the controlling client's watchdog setting survives its release",
+        C,
+        "        self._controller = None\n        self.watchdog_s = self.config.watchdog_s\n",
+        "        self._controller = None\n",
+        [L + "test_link_flood.py"],
     ),
     (
         "stop hold ignored by goals",

@@ -173,6 +173,8 @@ class RobotClient:
         self.last_error_code: p.ErrorCode | None = None
         self.controller_cycle_s: float | None = None
         self.controller_watchdog_s: float | None = None
+        #: Watchdog time this client asks for when it claims control (None: the controller's).
+        self.watchdog_request_s: float | None = None
 
     # ----------------------------------------------------------------- link
 
@@ -222,12 +224,38 @@ class RobotClient:
                 self.controller_cycle_s = float(values["CYCLE_MS"]) / 1000.0  # type: ignore[arg-type]
                 self.controller_watchdog_s = float(values["WATCHDOG_MS"]) / 1000.0  # type: ignore[arg-type]
                 if self.control:
-                    self._call_locked((p.Control("claim"),), "claim", self.connect_timeout_s)
+                    self._claim_locked()
             except (DeviceError, ProtocolError):
                 self._close_socket()
                 raise
             self._ever_connected = True
             self._set_state(LinkState.UP, f"connected to {self.host}:{self.port}")
+
+    def _claim_locked(self) -> None:
+        self._call_locked((p.Control("claim"),), "claim", self.connect_timeout_s)
+        if self.watchdog_request_s is not None:
+            ms = round(self.watchdog_request_s * 1000.0, 3)
+            self._call_locked(
+                (p.WriteSymbol("WATCHDOG_MS", ms),), "watchdog", self.connect_timeout_s
+            )
+            self.controller_watchdog_s = self.watchdog_request_s
+
+    def take_control(self, watchdog_s: float | None = None) -> None:
+        """Claim control (now if connected, else on connecting; again after each reconnect)
+        and ask the controller to stop the robot after ``watchdog_s`` of silence from this
+        client (``WATCHDOG_MS``; None keeps the controller's setting).
+
+        Raises :class:`DeviceError` if the controller refuses (another client controls it,
+        a watchdog outside the range it accepts).
+        """
+        with self._lock:
+            self.control = True
+            self.watchdog_request_s = watchdog_s
+            if self._sock is not None:
+                try:
+                    self._claim_locked()
+                except ProtocolError as exc:
+                    raise DeviceError(str(exc)) from None
 
     def close(self) -> None:
         """Release control (best effort) and close the connection; no reconnect follows."""

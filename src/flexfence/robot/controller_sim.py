@@ -12,10 +12,18 @@ thesis's controller, answers ``<RSVCMD>`` requests on TCP (``docs/protocol.md``)
 * a ``symbolApi`` request is all or nothing: every item is validated, goals
   planned, before any takes effect;
 * a watchdog stops the robot when the controlling client is silent for longer
-  than ``watchdog_s`` after the last reply to it; losing or releasing the
-  controlling connection mid-motion stops it too, with ``ERROR`` set;
+  than ``watchdog_s`` after the last reply to it (the controlling client may
+  shorten it, ``WATCHDOG_MS``); losing or releasing the controlling connection
+  mid-motion stops it too, with ``ERROR`` set;
 * every malformed, truncated, oversized or unknown message gets an error reply
-  and the connection carries on.
+  and the connection carries on;
+* no connection can starve another: each answers at most
+  :data:`REQUESTS_PER_STEP` requests before the event loop serves the others and
+  the controller cycle; an idle connection is closed after ``idle_timeout_s``,
+  and a full connection table makes room for a newcomer by closing the
+  connection idle the longest (never the controlling one or a stop holder);
+* it listens on a non-loopback address only with an allow-list that names
+  non-loopback clients, and warns for entries wider than one host.
 
 Every setting comes from the cell config's robot section
 (:class:`~flexfence.config.RobotConfig`). Entry points: :func:`serve`
@@ -37,13 +45,25 @@ import numpy as np
 
 from flexfence.clock import Clock, WallClock
 from flexfence.config import RobotConfig
-from flexfence.errors import DeviceError
+from flexfence.errors import ConfigError, DeviceError
 from flexfence.robot import kinematics as kin
 from flexfence.robot import protocol as p
 from flexfence.robot.motion import ErrorState, GoalPlan, MotionConfig, MotionCore, MotionError
 from flexfence.robot.state import MoveMode
 
 log = logging.getLogger(__name__)
+
+REQUESTS_PER_STEP = 1
+"""Requests one connection has answered before the event loop serves the others."""
+
+READ_BYTES = p.MAX_MESSAGE_BYTES
+"""Bytes read from one connection in one step (a few frames' worth)."""
+
+IDLE_TIMEOUT_S = 10.0
+"""A connection that sends nothing for this long is closed."""
+
+EVICTABLE_IDLE_S = 1.0
+"""A full table closes the connection idle the longest if it is idle at least this long."""
 
 
 @dataclass(frozen=True)
@@ -81,14 +101,55 @@ class ControllerSimConfig:
 Network = ipaddress.IPv4Network | ipaddress.IPv6Network
 
 
-def _networks(entries: Iterable[str]) -> list[Network]:
+def _networks(entries: Iterable[str], key: str) -> list[Network]:
+    """The networks of a client list; a :class:`ConfigError` naming ``key`` for a bad entry."""
     nets = []
     for entry in entries:
         try:
-            nets.append(ipaddress.ip_network(entry, strict=False))
-        except ValueError as exc:
-            raise DeviceError(f"client address {entry!r} is not an IP address or network") from exc
+            nets.append(ipaddress.ip_network(str(entry).strip(), strict=False))
+        except ValueError:
+            raise ConfigError(
+                f"{key}: {entry!r} is not an IP address or network (e.g. 192.168.0.10 or "
+                "192.168.0.0/24)"
+            ) from None
     return nets
+
+
+def _is_loopback_host(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: judged as what it may resolve to, not loopback
+
+
+def check_binding(host: str, control: list[Network], monitor: list[Network]) -> list[str]:
+    """Refuse to listen on ``host`` unprotected; returns warnings (docs/protocol.md, Binding).
+
+    Listening on a non-loopback address needs an allow-list (control or monitor) naming at
+    least one non-loopback client: the default list (loopback only) would let nobody in
+    but says nobody chose it. An entry wider than one host is allowed with a warning.
+
+    >>> check_binding("127.0.0.1", [ipaddress.ip_network("127.0.0.1")], [])
+    []
+    >>> check_binding("0.0.0.0", [ipaddress.ip_network("0.0.0.0/0")], [])[0][:38]
+    'client network 0.0.0.0/0 admits 429496'
+    """
+    warnings = []
+    for net in (*control, *monitor):
+        if net.num_addresses > 1:
+            warnings.append(
+                f"client network {net} admits {net.num_addresses} addresses, not one host: "
+                "anyone on it may connect (the protocol has no authentication)"
+            )
+    if not _is_loopback_host(host) and not any(not n.is_loopback for n in (*control, *monitor)):
+        raise ConfigError(
+            f"refusing to listen on {host}: robot.allowed_clients / robot.monitor_clients name "
+            "no client outside this machine; give the addresses that may connect "
+            "(--allow ADDRESS), or listen on 127.0.0.1"
+        )
+    return warnings
 
 
 def _matches(host: str, nets: list[Network]) -> bool:
@@ -108,6 +169,7 @@ class _Connection:
     writer: asyncio.StreamWriter
     last_reply_s: float
     watchdog_fired: bool = False
+    last_heard_s: float = 0.0  # the last bytes from the client (idle time)
 
 
 _STAGING = ("SPEED", "ACCEL", "MOVE_MODE")
@@ -135,6 +197,8 @@ class SimController:
         The motion core to drive (one built from ``robot`` if None).
     clock:
         Time of the watchdog and the motion (wall time if None).
+    idle_timeout_s:
+        A connection silent for this long is closed (:data:`IDLE_TIMEOUT_S`).
 
     >>> async def demo() -> int:
     ...     ctl = SimController()
@@ -152,7 +216,10 @@ class SimController:
         *,
         core: MotionCore | None = None,
         clock: Clock | None = None,
+        idle_timeout_s: float = IDLE_TIMEOUT_S,
     ) -> None:
+        if not idle_timeout_s > 0:
+            raise ValueError(f"idle_timeout_s must be positive, got {idle_timeout_s}")
         self.robot = robot if robot is not None else RobotConfig()
         self.clock: Clock = clock if clock is not None else WallClock()
         self.core = (
@@ -161,8 +228,11 @@ class SimController:
             else MotionCore(config=MotionConfig.from_robot(self.robot), clock=self.clock)
         )
         self.config = ControllerSimConfig.from_robot(self.robot)
-        self._control_nets = _networks(self.config.allowed_clients)
-        self._monitor_nets = _networks(self.config.monitor_clients)
+        self.idle_timeout_s = idle_timeout_s
+        self._control_nets = _networks(self.config.allowed_clients, "robot.allowed_clients")
+        self._monitor_nets = _networks(self.config.monitor_clients, "robot.monitor_clients")
+        # The watchdog in force: the configured one, or shorter as the controlling client set.
+        self.watchdog_s = self.config.watchdog_s
         self._server: asyncio.Server | None = None
         self._cycle_task: asyncio.Task[None] | None = None
         self._handlers: set[asyncio.Task[None]] = set()
@@ -173,6 +243,7 @@ class SimController:
         # Stops from connections other than the controlling one, by peer ("ip:port"):
         # they hold until that connection releases them (STOP = 0) or an operator reset.
         self._holds: dict[str, str] = {}
+        self._pose_cache: tuple[bytes, p.Vec6] | None = None
         self.requests_served = 0
 
     # ----------------------------------------------------------------- lifecycle
@@ -193,7 +264,13 @@ class SimController:
         return tuple(sorted(self._holds))
 
     async def start(self, host: str = "127.0.0.1", port: int = 7070) -> None:
-        """Listen on ``host:port`` (0 = an ephemeral port) and start the controller cycle."""
+        """Listen on ``host:port`` (0 = an ephemeral port) and start the controller cycle.
+
+        Raises :class:`ConfigError` for a non-loopback ``host`` without an allow-list
+        (:func:`check_binding`), :class:`DeviceError` if the address cannot be bound.
+        """
+        for warning in check_binding(host, self._control_nets, self._monitor_nets):
+            log.warning("%s", warning)
         try:
             self._server = await asyncio.start_server(self._handle, host, port)
         except OSError as exc:
@@ -251,13 +328,13 @@ class SimController:
         if conn is None or conn.watchdog_fired:
             return False
         silent_s = now_s - conn.last_reply_s
-        if silent_s <= self.config.watchdog_s:
+        if silent_s <= self.watchdog_s:
             return False
         conn.watchdog_fired = True
         self.core.fault(
             ErrorState.WATCHDOG,
             f"watchdog: controlling client {conn.peer} silent for {silent_s * 1000:.0f} ms "
-            f"(limit {self.config.watchdog_s * 1000:.0f} ms)",
+            f"(limit {self.watchdog_s * 1000:.0f} ms)",
         )
         return True
 
@@ -296,7 +373,7 @@ class SimController:
                     with contextlib.suppress(TimeoutError):
                         await asyncio.wait_for(reader.read(65536), 0.2)
                 return
-            if len(self._connections) >= self.config.max_connections:
+            if len(self._connections) >= self.config.max_connections and not self._evict_idle():
                 writer.write(
                     p.encode_reply(p.error_reply(0, p.ErrorCode.REFUSED, "too many connections"))
                 )
@@ -325,9 +402,33 @@ class SimController:
                 await writer.wait_closed()
             self._handlers.discard(task)
 
+    def _evict_idle(self) -> bool:
+        """Make room for a new connection: close the one idle the longest, if it is idle at
+        least :data:`EVICTABLE_IDLE_S` and neither controls the robot nor holds a stop."""
+        now = self.clock.now()
+        candidates = [
+            c
+            for c in self._connections
+            if c is not self._controller
+            and c.peer not in self._holds
+            and now - c.last_heard_s >= EVICTABLE_IDLE_S
+        ]
+        if not candidates:
+            return False
+        idle = min(candidates, key=lambda c: c.last_heard_s)
+        log.info(
+            "closing %s, idle for %.1f s, to make room for a new connection",
+            idle.peer,
+            now - idle.last_heard_s,
+        )
+        self._connections.discard(idle)
+        idle.writer.transport.abort()
+        return True
+
     def _lose_controller(self, conn: _Connection, code: int, message: str) -> None:
         """No controlling client any more: a motion still under way stops with ``code``."""
         self._controller = None
+        self.watchdog_s = self.config.watchdog_s
         self.core.sync(self.clock.now())
         if self.core.state.phase in ("MOVING", "BRAKING"):
             self.core.fault(code, message)
@@ -337,27 +438,36 @@ class SimController:
         self, conn: _Connection, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
     ) -> None:
         framer = p.Framer(p.MAX_MESSAGE_BYTES)
+        conn.last_heard_s = self.clock.now()
         while True:
-            timeout = self.config.frame_timeout_s if framer.pending else None
+            partial = framer.pending
+            timeout = self.config.frame_timeout_s if partial else self.idle_timeout_s
             try:
-                data = await asyncio.wait_for(reader.read(65536), timeout)
+                data = await asyncio.wait_for(reader.read(READ_BYTES), timeout)
             except TimeoutError:
+                if not partial:
+                    log.info("closing %s: idle for %.0f s", conn.peer, self.idle_timeout_s)
+                    return
                 events = framer.expire()
             else:
                 if not data:
                     return
+                conn.last_heard_s = self.clock.now()
                 events = framer.feed(data)
-            if not events:
-                continue
-            out = bytearray()
-            for event in events:
-                out += p.encode_reply(self._answer(conn, event))
-            if conn is self._controller:
-                # The watchdog counts the client's silence from this reply, sent now.
-                conn.last_reply_s = self.clock.now()
-                conn.watchdog_fired = False
-            writer.write(bytes(out))
-            await writer.drain()
+            # At most REQUESTS_PER_STEP answers, then the other connections and the cycle
+            # get the loop: a flood from one client delays no other's stop.
+            for start in range(0, len(events), REQUESTS_PER_STEP):
+                if start:
+                    await asyncio.sleep(0)
+                out = bytearray()
+                for event in events[start : start + REQUESTS_PER_STEP]:
+                    out += p.encode_reply(self._answer(conn, event))
+                if conn is self._controller:
+                    # The watchdog counts the client's silence from this reply, sent now.
+                    conn.last_reply_s = self.clock.now()
+                    conn.watchdog_fired = False
+                writer.write(bytes(out))
+                await writer.drain()
 
     # ----------------------------------------------------------------- requests
 
@@ -428,6 +538,10 @@ class SimController:
                 self._stage(action.name, action.value)
             elif action.kind == "ack":
                 self.core.acknowledge_error()
+            elif action.kind == "watchdog":
+                assert isinstance(action.value, float)
+                self.watchdog_s = action.value / 1000.0
+                log.info("%s set the watchdog to %.0f ms", conn.peer, action.value)
             else:
                 assert action.plan is not None and isinstance(action.value, tuple)
                 self._holds.pop(conn.peer, None)  # the same connection's goal clears its stop
@@ -471,6 +585,16 @@ class SimController:
                 actions.append(_Action("stage", name, value))
             elif name == "ERROR":
                 actions.append(_Action("ack", name, value))
+            elif name == "WATCHDOG_MS":
+                assert isinstance(value, float)
+                lo_ms, hi_ms = 2000.0 * self.config.cycle_s, 1000.0 * self.config.watchdog_s
+                if not lo_ms <= value <= hi_ms:
+                    raise p.CommandError(
+                        p.ErrorCode.BAD_VALUE,
+                        f"WATCHDOG_MS {value:g} outside {lo_ms:g} .. {hi_ms:g} ms (two "
+                        "controller cycles .. the controller's own watchdog time)",
+                    )
+                actions.append(_Action("watchdog", name, value))
             elif name in _GOALS:
                 others = [peer for peer in sorted(self._holds) if peer != conn.peer]
                 if others:
@@ -520,15 +644,26 @@ class SimController:
                 p.ErrorCode.CONTROL_HELD,
                 f"robot is controlled by {self._controller.peer}; one controlling client at a time",
             )
+        if self._controller is not conn:
+            self.watchdog_s = self.config.watchdog_s  # a new controller starts from the setting
         self._controller = conn
         conn.watchdog_fired = False
+        conn.last_reply_s = self.clock.now()
         log.info("%s controls the robot", conn.peer)
         return p.Reply(stamp)
+
+    def _pose(self, T_base_tcp: np.ndarray) -> p.Vec6:
+        """:func:`~flexfence.robot.protocol.matrix_to_pose`, kept while the robot stands (the
+        conversion is most of a pose read's CPU time, and reads come back to back)."""
+        key = T_base_tcp.tobytes()
+        if self._pose_cache is None or self._pose_cache[0] != key:
+            self._pose_cache = (key, p.matrix_to_pose(T_base_tcp))
+        return self._pose_cache[1]
 
     def _read(self, name: str) -> p.Value:
         s = self.core.state
         if name == "POSE":
-            return p.matrix_to_pose(s.T_base_tcp)
+            return self._pose(s.T_base_tcp)
         if name == "JOINTS":
             return _vec6(np.degrees(s.q_rad))
         if name == "TCP_SPEED":
@@ -537,9 +672,7 @@ class SimController:
             twist = kin.jacobian(self.core.arm, s.q_rad) @ s.qd_rad_s
             return _vec6(np.concatenate([twist[:3] * 1000.0, np.degrees(twist[3:])]))
         if name == "GOAL":
-            return (
-                self._goal_pose if self._goal_pose is not None else p.matrix_to_pose(s.T_base_tcp)
-            )
+            return self._goal_pose if self._goal_pose is not None else self._pose(s.T_base_tcp)
         if name == "GOAL_JOINTS":
             return (
                 self._goal_joints if self._goal_joints is not None else _vec6(np.degrees(s.q_rad))
@@ -571,7 +704,7 @@ class SimController:
         if name == "CYCLE_MS":
             return self.config.cycle_s * 1000.0
         if name == "WATCHDOG_MS":
-            return self.config.watchdog_s * 1000.0
+            return self.watchdog_s * 1000.0
         raise p.CommandError(p.ErrorCode.UNKNOWN_SYMBOL, f"no symbol {name!r}")
 
 

@@ -191,9 +191,13 @@ SYMBOLS: dict[str, SymbolSpec] = {
         SymbolSpec(
             "WATCHDOG_MS",
             Kind.FLOAT,
-            False,
+            True,
             "ms",
-            "Silence of the controlling client after which the robot is stopped.",
+            "Silence of the controlling client after which the robot is stopped; the "
+            "controlling client may shorten it (never below two cycles, never above the "
+            "controller's setting) until it releases control.",
+            1.0,
+            600_000.0,
         ),
     )
 }

@@ -15,7 +15,14 @@ the runtime:
   move faster than the planner allows or while it demands a stop;
 * the link state is published; after a lost link the controller has stopped
   the robot (watchdog / lost connection), so the current goal is sent again
-  once the link is back;
+  once the link is back; while it is down only the loop's own thread talks to
+  the controller (its reads reconnect), so no other thread waits on a dead link;
+* a state read that shows a stop the loop did not send (a monitor's, the
+  controller's watchdog) makes the current goal due again: once that stop is
+  released the robot resumes;
+* the controller is used by one thread at a time; a command from another thread
+  waits at most one period for a read in flight, else the loop's thread sends it
+  right after that read;
 * every command the controller acknowledges is reported with the time of the
   acknowledgement (``on_ack``): the end point of the program reaction time.
 
@@ -145,7 +152,7 @@ class ControlLoop:
         self.on_cycle = on_cycle
         self.clock: Clock = clock if clock is not None else WallClock()
         self._cond = threading.Condition()
-        # Serialises sending: the loop's thread and a caller of send() may both forward.
+        # Serialises every use of the client: the loop's reads and sends, a caller of send().
         self._send_lock = threading.RLock()
         self._command: CommandLike | None = None
         self._jog: _Jog | None = None
@@ -166,7 +173,9 @@ class ControlLoop:
         self.polls_held = 0
         self.stops_sent = 0
         self.goals_sent = 0
+        self.external_stops = 0  # reads that showed a stop this loop had not sent
         self.last_error = ""
+        self._undelivered = 0  # stops not delivered since the last one that was
 
     # ----------------------------------------------------------------- inputs (any thread)
 
@@ -291,17 +300,25 @@ class ControlLoop:
 
     def poll(self) -> ControllerState | None:
         """Read the state once and publish it; returns None if the link is down."""
-        try:
-            state = self.client.read_state()
-        except DeviceError as exc:
-            self._link(False, str(exc))
-            return None
-        except ProtocolError as exc:
-            self.last_error = str(exc)
-            log.warning("state read failed: %s", exc)
-            return None
-        self._link(True, "")
-        self._state = state
+        with self._send_lock:
+            try:
+                state = self.client.read_state()
+            except DeviceError as exc:
+                self._link_locked(False, str(exc))
+                return None
+            except ProtocolError as exc:
+                self.last_error = str(exc)
+                log.warning("state read failed: %s", exc)
+                return None
+            self._link_locked(True, "")
+            if state.stopped and not self._stopped and self._sent is not None:
+                # A stop this loop did not send (a monitor's, the watchdog's): the goal it
+                # sent is no longer being run, so it is due again (refused with stop-held
+                # while that stop holds, sent once it is released).
+                self._sent = None
+                self.external_stops += 1
+                log.info("the controller reports a stop this fence did not send")
+            self._state = state
         if self.on_state is not None:
             self.on_state(state)
         return state
@@ -329,7 +346,17 @@ class ControlLoop:
         loop after its next read, which re-checks every time)."""
         with self._cond:
             self._command = command
-        self.forward()
+        # A read in flight holds the client: wait for it at most one period, else the
+        # loop's thread sends the command right after that read (it is dirty).
+        if not self._send_lock.acquire(timeout=self.period_s):
+            with self._cond:
+                self._dirty = True
+                self._cond.notify_all()
+            return
+        try:
+            self._forward()
+        finally:
+            self._send_lock.release()
 
     def forward(self) -> None:
         """Send what the latest command and jog ask for, if it differs from what was sent."""
@@ -341,6 +368,10 @@ class ControlLoop:
             command, jog = self._command, self._jog
             self._dirty = False
         if command is None and jog is None:
+            return
+        if not self._link_up:
+            # Down: the controller stopped the robot when the link went (watchdog, lost
+            # connection); the loop's reads reconnect, and every read re-checks this.
             return
         if command is not None and (command.stop or command.speed_fraction <= 0.0):
             # Thesis 4.5: speed 0 still creeps, so a stop is sent instead.
@@ -412,9 +443,15 @@ class ControlLoop:
             self.last_error = str(exc)
             if not self.client.is_connected:
                 self._link(False, str(exc))
-            log.warning("stop (%s) not delivered: %s", reason, exc)
+            self._undelivered += 1
+            if self._undelivered == 1:  # once until a stop is delivered again
+                log.warning("stop (%s) not delivered: %s", reason, exc)
             return
-        log.info("stop sent: %s", reason)
+        if self._undelivered > 1:
+            log.info("stop sent: %s (%d attempts failed before)", reason, self._undelivered)
+        else:
+            log.info("stop sent: %s", reason)
+        self._undelivered = 0
         self._stopped = True
         self._sent = None
         self._failed = None

@@ -14,8 +14,8 @@ from typing import TypeVar
 
 from flexfence.clock import Clock
 from flexfence.config import RobotConfig
-from flexfence.errors import DeviceError
-from flexfence.robot.controller_sim import SimController
+from flexfence.errors import DeviceError, FlexfenceError
+from flexfence.robot.controller_sim import IDLE_TIMEOUT_S, SimController
 from flexfence.robot.motion import MotionCore
 from flexfence.runtime.priority import request_realtime
 
@@ -44,6 +44,7 @@ class ControllerThread:
         clock: Clock | None = None,
         start_timeout_s: float = 5.0,
         realtime_priority: int | None = None,
+        idle_timeout_s: float = IDLE_TIMEOUT_S,
     ) -> None:
         self.host = host
         self.realtime_priority = realtime_priority
@@ -53,6 +54,7 @@ class ControllerThread:
         self._robot = robot
         self._core = core
         self._clock = clock
+        self._idle_timeout_s = idle_timeout_s
         self._start_timeout_s = start_timeout_s
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -82,6 +84,8 @@ class ControllerThread:
         self._thread.start()
         if not self._started.wait(self._start_timeout_s):
             raise DeviceError("the simulated controller did not start in time")
+        if isinstance(self._error, FlexfenceError):
+            raise self._error  # a bad setting or address says so itself
         if self._error is not None:
             raise DeviceError(f"the simulated controller failed to start: {self._error}")
         return self
@@ -101,8 +105,10 @@ class ControllerThread:
 
     async def _main(self) -> None:
         self._stop = asyncio.Event()
-        controller = SimController(self._robot, core=self._core, clock=self._clock)
         try:
+            controller = SimController(
+                self._robot, core=self._core, clock=self._clock, idle_timeout_s=self._idle_timeout_s
+            )
             await controller.start(self.host, self._requested_port)
         except BaseException as exc:
             self._error = exc

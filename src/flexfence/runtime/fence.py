@@ -160,7 +160,9 @@ class Fence:
         self.planner = PlannerStage(self.ctx, planner, self.link.submit)
         self.perception: PerceptionStage | None = None
         if perception is not None:
-            self.perception = PerceptionStage(self.ctx, perception, self.link.state_for)
+            self.perception = PerceptionStage(
+                self.ctx, perception, self.link.state_for, self.link.check_frame_state
+            )
         now = clock.now()
         for key, reason in (problems or {}).items():
             self.supervisor.raise_fault(key, reason, now)
@@ -169,6 +171,8 @@ class Fence:
         self.started_s = now
         self.watch_frames = True
         self.link.cycle_hooks.append(self._watch)
+        # Last: its fault's stop goes to the link built above.
+        self.link.check_connected()
 
     # ------------------------------------------------------------------ wiring
 

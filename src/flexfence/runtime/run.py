@@ -287,11 +287,26 @@ class LiveRun:
         )
         self.cell.start()
         host, port = robot if robot is not None else ("127.0.0.1", self.cell.port)
-        self.client = RobotClient(host, port, control=True, clock=self.clock, reconnect=True)
+        # Read-only until start(): the fence takes control (and sets the controller's
+        # watchdog from its frame period) only when its link begins to poll, so the set-up
+        # below is no silence of a controlling client.
+        self.client = RobotClient(host, port, control=False, clock=self.clock, reconnect=True)
         try:
             self.client.connect()
         except DeviceError:
-            log.warning("controller %s:%d not reachable at start; the link retries", host, port)
+            log.warning(
+                "controller %s:%d not reachable at start; the robot stays stopped and the link "
+                "retries every %.1f s",
+                host,
+                port,
+                self.client.reconnect_interval_s,
+            )
+        #: The controller's watchdog while the fence controls the robot: two frame periods
+        #: (within what the controller accepts: two of its cycles .. its own setting).
+        cycle_s = config.robot.loop_period_ms / 1000.0
+        self.watchdog_s = min(
+            config.robot.watchdog_s, max(2.0 * cycle_s, 2.0 * self.cell.camera.period_s)
+        )
         indices = self.cell.camera.camera_indices
         # The same builder as the lock-step evaluation's (runtime.builder).
         self.fence = build_fence(
@@ -336,7 +351,13 @@ class LiveRun:
         self.goals.update()
 
     def start(self) -> None:
+        """Take control of the robot (the controller's watchdog set to ``watchdog_s``) and
+        start the runtime; without a controller the link keeps retrying, robot stopped."""
         self.started_s = self.clock.now()
+        try:
+            self.client.take_control(self.watchdog_s)
+        except DeviceError as exc:
+            log.warning("taking control failed: %s; the link retries", exc)
         self.runtime.start()
 
     def stop(self) -> None:

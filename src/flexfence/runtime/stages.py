@@ -49,6 +49,9 @@ from flexfence.runtime.watchdog import Supervisor
 
 log = logging.getLogger(__name__)
 
+STALE_PERIODS = 3.0
+"""Robot link periods after which the newest robot state is stale (a frozen controller)."""
+
 In = TypeVar("In")
 Out = TypeVar("Out")
 
@@ -175,12 +178,13 @@ class Stage(abc.ABC, Generic[In, Out]):
         try:
             out = self.process(item)
         except Exception as exc:
-            log.exception("%s stage raised", self.name)
-            ctx.supervisor.raise_fault(
+            onset = ctx.supervisor.raise_fault(
                 f"stage:{self.name}",
                 f"{self.name} stage raised {type(exc).__name__}: {exc}",
                 ctx.clock.now(),
             )
+            if onset:  # the traceback once per fault, not once per frame
+                log.warning("%s stage raised", self.name, exc_info=True)
             return None
         self.calls += 1
         self.last_ms = (time.perf_counter() - wall0) * 1e3
@@ -247,7 +251,9 @@ class PerceptionStage(Stage[FramePacket, ResultPacket]):
     Before processing it checks the frame (age, invalid pixels); after, the result
     (robot-model mismatch). Each finding is a fault that clears with the next frame
     that does not show it. A seen contact is the planner's to judge (its contact
-    latch, :mod:`flexfence.planning.latch`), not a fault of the perception.
+    latch, :mod:`flexfence.planning.latch`), not a fault of the perception. A robot state
+    that is missing for the capture time or stale is the robot link's fault
+    (``link_check``): the frame is not perceived, and its packet has no result.
     """
 
     name = "perception"
@@ -257,10 +263,14 @@ class PerceptionStage(Stage[FramePacket, ResultPacket]):
         ctx: StageContext,
         perception: PerceptionLike,
         state_for: Callable[[float], RobotState | None],
+        link_check: Callable[[float, float, RobotState | None], bool] | None = None,
     ) -> None:
         super().__init__(ctx, ctx.settings.perception_deadline_periods * ctx.frame_period_s)
         self.perception = perception
         self.state_for = state_for
+        # (capture_s, now_s, state) -> False when the robot's state is missing or stale: a
+        # robot link fault (raised by the check), and no perception without the state.
+        self.link_check = link_check
         self.last_result: Any = None
 
     def process(self, item: FramePacket) -> ResultPacket:
@@ -291,6 +301,9 @@ class PerceptionStage(Stage[FramePacket, ResultPacket]):
             now,
         )
         state = self.state_for(frame.timestamp)
+        if self.link_check is not None and not self.link_check(frame.timestamp, now, state):
+            # Not perceived: the planner gets no result and no state, and stops.
+            return ResultPacket(None, None, item.times)
         result: ResultView
         if frame.companions:
             if not isinstance(self.perception, FusingPerception):
@@ -377,8 +390,16 @@ class RobotLinkStage:
             on_cycle=self.run_cycle_hooks,
             clock=ctx.clock,
         )
-        if not client.is_connected:
-            ctx.supervisor.raise_fault("link", "robot link down", ctx.clock.now())
+        #: The newest reading older than this when a frame is perceived: a link fault
+        #: (a frozen controller answers nothing; the link's own call timeout is longer).
+        self.state_max_age_s = min(ctx.settings.state_max_gap_s, STALE_PERIODS * period_s)
+
+    def check_connected(self) -> None:
+        """A link that is down when the fence is built is a fault until the first read."""
+        if not self.client.is_connected:
+            self.ctx.supervisor.raise_fault(
+                "link", "robot link down: no controller reachable", self.ctx.clock.now()
+            )
 
     # ------------------------------------------------------------------ callbacks
 
@@ -406,6 +427,7 @@ class RobotLinkStage:
             self._history.append(state)
             while self._history and self._history[0].t_s < cs.t_s - self.ctx.settings.history_s:
                 self._history.popleft()
+        self.ctx.supervisor.clear("link", cs.t_s)  # the controller answered: the link works
         self.ctx.exchange.publish("robot_state", state, cs.t_s)
 
     def _on_link(self, up: bool) -> None:
@@ -454,6 +476,28 @@ class RobotLinkStage:
         if state is None and history and 0.0 <= t_s - history[-1].t_s <= gap:
             return history[-1]
         return state
+
+    def check_frame_state(self, capture_s: float, now_s: float, state: RobotState | None) -> bool:
+        """Whether a frame captured at ``capture_s`` may be perceived now: False (and the
+        ``link`` fault raised) when the newest reading is older than ``state_max_age_s``
+        or there is no state for the capture time. The next reading clears the fault."""
+        if not self.loop.link_up:
+            return False  # the link fault is in force with the reason the link gave
+        newest = self.latest()
+        age_s = math.inf if newest is None else now_s - newest.t_s
+        if age_s > self.state_max_age_s:
+            reason = (
+                "robot link: no robot state read yet"
+                if newest is None
+                else f"robot link: newest robot state {age_s * 1e3:.0f} ms old "
+                f"(limit {self.state_max_age_s * 1e3:.0f} ms)"
+            )
+        elif state is None:
+            reason = "robot link: no robot state for the frame's capture time"
+        else:
+            return True
+        self.ctx.supervisor.raise_fault("link", reason, now_s)
+        return False
 
     def latest(self) -> RobotState | None:
         with self._lock:

@@ -6,8 +6,14 @@ command the planner makes is replaced by a stop carrying the reasons, and the
 robot link's own cycle sends that stop even when no frame comes at all. A fault
 clears itself when its cause is gone (the stage that raised runs cleanly again,
 the link is back, a fresh frame arrives). A seen contact is not a fault here: the
-planner's contact latch (:mod:`flexfence.planning.latch`) owns it. Raising and
-clearing are logged and published to the exchange as ``event`` s.
+planner's contact latch (:mod:`flexfence.planning.latch`) owns it.
+
+A fault is news twice: when it comes and when it goes. Only then is it logged,
+counted (:attr:`Supervisor.onsets`, :attr:`Supervisor.clearances`, by key) and
+published to the exchange as an ``event``; a fault in force whose reason text
+changes (the frame-age reason names the frame) only has its reason updated. Log
+lines are limited to one a second per key (a fault that comes and goes faster is
+still counted; the next line says how many lines were left out).
 
 >>> sup = Supervisor()
 >>> sup.raise_fault("link", "robot link lost", t_s=1.0)
@@ -24,10 +30,14 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 log = logging.getLogger(__name__)
+
+LOG_INTERVAL_S = 1.0
+"""Least wall time between two log lines of the same fault key."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +73,25 @@ class Supervisor:
         self.on_event = on_event
         self.stops_raised = 0
         self.history: list[FaultEvent] = []
+        #: Onsets and clearances of faults, by key.
+        self.onsets: dict[str, int] = {}
+        self.clearances: dict[str, int] = {}
+        # Per key: wall time of its last log line, lines left out since.
+        self._logged: dict[str, tuple[float, int]] = {}
+
+    def _log(self, key: str, level: int, message: str, *args: object) -> None:
+        """Log one onset or clearance line of ``key``, at most one a second per key."""
+        now = time.monotonic()
+        with self._lock:
+            last, skipped = self._logged.get(key, (-float("inf"), 0))
+            if now - last < LOG_INTERVAL_S:
+                self._logged[key] = (last, skipped + 1)
+                return
+            self._logged[key] = (now, 0)
+        if skipped:
+            message += " (%d lines of this fault left out in the last second)"
+            args = (*args, skipped)
+        log.log(level, message, *args)
 
     def raise_fault(
         self,
@@ -72,24 +101,27 @@ class Supervisor:
         *,
         level: int = logging.WARNING,
     ) -> bool:
-        """Put fault ``key`` in force (or update its reason); True if it was not in force.
-        ``level``: the log level of the message (an orderly shutdown is not a warning)."""
+        """Put fault ``key`` in force; True if it was not in force (its onset).
+
+        A fault already in force only has its reason updated: no event, no log line, no
+        count (the stop it caused is in force). ``level``: the log level of the onset's
+        line (an orderly shutdown is not a warning).
+        """
         with self._lock:
             old = self._faults.get(key)
-            if old is not None and old.reason == reason:
+            if old is not None:
+                if old.reason != reason:
+                    self._faults[key] = Fault(key, reason, old.since_s)
                 return False
-            self._faults[key] = Fault(key, reason, t_s if old is None else old.since_s)
-            new = old is None
-            if new:
-                self.stops_raised += 1
+            self._faults[key] = Fault(key, reason, t_s)
+            self.stops_raised += 1
+            self.onsets[key] = self.onsets.get(key, 0) + 1
             event = FaultEvent(key, reason, t_s, True)
-            if new:
-                self.history.append(event)
-        if new:
-            log.log(level, "protective stop: %s", reason)
+            self.history.append(event)
+        self._log(key, level, "protective stop: %s", reason)
         if self.on_event is not None:
             self.on_event(event)
-        return new
+        return True
 
     def clear(self, key: str, t_s: float) -> bool:
         """Clear fault ``key`` (its cause is gone). Returns True if a fault was cleared."""
@@ -98,9 +130,16 @@ class Supervisor:
             if fault is None:
                 return False
             del self._faults[key]
+            self.clearances[key] = self.clearances.get(key, 0) + 1
             event = FaultEvent(key, fault.reason, t_s, False)
             self.history.append(event)
-        log.info("cleared: %s", fault.reason)
+        self._log(
+            key,
+            logging.INFO,
+            "cleared: %s (after %.0f ms)",
+            fault.reason,
+            (t_s - fault.since_s) * 1e3,
+        )
         if self.on_event is not None:
             self.on_event(event)
         return True
