@@ -122,8 +122,8 @@ BUGS: list[tuple[str, str, str | list[Edit], str | None, list[str] | None]] = [
     (
         "one connection's whole read answered in one step (no fairness)",
         C,
-        "for start in range(0, len(events), REQUESTS_PER_STEP):",
-        "for start in range(0, len(events), 10**6):",
+        "REQUESTS_PER_STEP = 1\n",
+        "REQUESTS_PER_STEP = 10**6\n",
         [L + "test_link_flood.py"],
     ),
     (

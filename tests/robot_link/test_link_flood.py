@@ -4,6 +4,7 @@ protects against", the watchdog of "Control and safety rules")."""
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import logging
 import socket
@@ -20,7 +21,7 @@ from flexfence.robot import protocol as p
 from flexfence.robot.client import RobotClient
 from flexfence.robot.controller_sim import EVICTABLE_IDLE_S, SimController, check_binding
 from robot_link.server import ControllerThread
-from robot_link.wire import Wire, req
+from robot_link.wire import req
 
 POSE_READ = '<symbolApi><read name="POSE" /></symbolApi>'
 
@@ -62,25 +63,38 @@ def test_a_stop_is_answered_within_5_ms_p99_while_another_connection_floods(
     assert p99 <= 5.0
 
 
-def test_a_pipelined_burst_is_answered_a_request_at_a_time_between_other_connections(
-    make_controller: Callable[..., ControllerThread],
-) -> None:
-    """Deterministic half of the flood test: a burst of 400 requests in one write does
-    not keep another connection's stop waiting until the burst is answered."""
-    ctl = make_controller()
-    flood, monitor = Wire(ctl.port), Wire(ctl.port)
-    burst = b"".join(req(k + 1, POSE_READ) for k in range(400))
-    flood.send(burst)
-    time.sleep(0.002)  # the controller has begun on the burst
-    served_before = ctl.controller.requests_served
-    reply = monitor.ask(req(7, "<stop />"))
-    served_at_stop = ctl.controller.requests_served - served_before
-    assert b'<written name="STOP" />' in reply
-    # The stop came long before the 400 were all answered (one step used to answer a
-    # whole read: then the stop waited for every request of the burst).
-    assert served_at_stop < 300, served_at_stop
-    flood.close()
-    monitor.close()
+def test_a_pipelined_burst_is_answered_a_request_at_a_time_between_other_connections() -> None:
+    """Deterministic half of the flood test (one event loop): a burst of 400 pipelined
+    requests and a monitor's stop arrive together; the stop waits for a few of the
+    burst's requests, not for all the controller read of it."""
+
+    async def one_stop(ctl: SimController, stamp: int) -> int:
+        _, flood_w = await asyncio.open_connection("127.0.0.1", ctl.port)
+        mon_r, mon_w = await asyncio.open_connection("127.0.0.1", ctl.port)
+        await asyncio.sleep(0.05)  # both accepted, their handlers waiting for bytes
+        before = ctl.requests_served
+        # Both in the kernel's buffers before the controller's loop runs again.
+        flood_w.write(b"".join(req(k + 1, POSE_READ) for k in range(400)))
+        mon_w.write(req(stamp, "<stop />"))
+        reply = await mon_r.readuntil(b"</RSVCMD>")
+        assert b'<written name="STOP" />' in reply
+        waited = ctl.requests_served - before - 1
+        for w in (flood_w, mon_w):
+            w.close()
+        return waited
+
+    async def main() -> list[int]:
+        ctl = SimController(RobotConfig(watchdog_s=5.0))
+        await ctl.start("127.0.0.1", 0)
+        try:
+            return [await one_stop(ctl, k + 1) for k in range(3)]
+        finally:
+            await ctl.close()
+
+    waited = asyncio.run(main())
+    # One request per step: the stop waits behind a few of the burst's (one per event-loop
+    # hop on its way); a whole read answered in one step made it wait for dozens.
+    assert max(waited) <= 10, waited
 
 
 def test_a_monitors_traffic_does_not_feed_the_controlling_clients_watchdog(

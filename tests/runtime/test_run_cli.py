@@ -108,10 +108,10 @@ def test_ctrl_c_stops_the_robot_then_everything_and_prints_the_summary(
     try:
         deadline = time.monotonic() + 120
         assert proc.stderr is not None
-        for line in proc.stderr:  # wait until the run has started
-            if "calibration loaded" in line or time.monotonic() > deadline:
+        for line in proc.stderr:  # wait until the data files are ready (the last one's note)
+            if ("background" in line and "cam1" in line) or time.monotonic() > deadline:
                 break
-        time.sleep(2.0)  # let it run a little: frames, a goal
+        time.sleep(3.0)  # the run starts and runs a little: frames, a goal
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
@@ -120,6 +120,9 @@ def test_ctrl_c_stops_the_robot_then_everything_and_prints_the_summary(
     assert proc.returncode == 0, err
     assert "Ctrl-C: stopping the robot, then everything else" in err
     assert "Traceback" not in err
+    # An orderly shutdown: the robot stopped, then control released and the link closed,
+    # so the controller's watchdog has nothing to say.
+    assert "watchdog" not in err and "not delivered" not in err, err
     assert "program reaction time" in out and "frames in" in out
 
 

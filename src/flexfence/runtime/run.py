@@ -24,7 +24,7 @@ import numpy as np
 
 from flexfence.calibration.simulated import calibrate_simulated_cell
 from flexfence.clock import Clock, WallClock
-from flexfence.config import CellConfig
+from flexfence.config import CellConfig, RobotConfig
 from flexfence.errors import ConfigError, DataFileError, DeviceError
 from flexfence.frames import Frame
 from flexfence.geometry.calibration_file import CalibrationRecord
@@ -190,6 +190,19 @@ def parse_host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def fence_watchdog_s(robot: RobotConfig, frame_period_s: float) -> float:
+    """The controller's watchdog while the fence controls the robot: two of the fence's
+    frame periods less one controller cycle (the watchdog is checked once a cycle), so a
+    frozen fence is braked within two periods of its last request -- within what the
+    controller accepts (two of its cycles .. its own ``robot.watchdog_s``).
+
+    >>> round(fence_watchdog_s(RobotConfig(), 0.1), 3)
+    0.18
+    """
+    cycle_s = robot.loop_period_ms / 1000.0
+    return min(robot.watchdog_s, max(2.0 * cycle_s, 2.0 * frame_period_s - cycle_s))
+
+
 def warm_up(
     perception: Any,
     planner: Any,
@@ -301,12 +314,8 @@ class LiveRun:
                 port,
                 self.client.reconnect_interval_s,
             )
-        #: The controller's watchdog while the fence controls the robot: two frame periods
-        #: (within what the controller accepts: two of its cycles .. its own setting).
-        cycle_s = config.robot.loop_period_ms / 1000.0
-        self.watchdog_s = min(
-            config.robot.watchdog_s, max(2.0 * cycle_s, 2.0 * self.cell.camera.period_s)
-        )
+        #: The controller's watchdog while the fence controls the robot (fence_watchdog_s).
+        self.watchdog_s = fence_watchdog_s(config.robot, self.cell.camera.period_s)
         indices = self.cell.camera.camera_indices
         # The same builder as the lock-step evaluation's (runtime.builder).
         self.fence = build_fence(

@@ -390,8 +390,11 @@ class Runtime:
             packet = self._frames.take()
             if packet is None:
                 break
-            if self.fence.perceive(packet) is None:
-                self.fence.link.loop.release_polls()  # no command comes of this frame
+            out = self.fence.perceive(packet)
+            if out is None or out.result is None:
+                # No command comes of this frame (perception raised, or the robot link's
+                # fault kept it from being perceived).
+                self.fence.link.loop.release_polls()
 
     def _planner_body(self, stop: threading.Event) -> None:
         while not stop.is_set():
