@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -84,6 +86,33 @@ def test_missing_files_are_acquired_and_saved(tmp_path: Path) -> None:
     assert "program reaction time" in out.stdout
 
 
+def test_run_against_a_robot_address_where_no_controller_listens_keeps_it_stopped(
+    tmp_path: Path, data_dir: Path
+) -> None:
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = _flexfence(
+        "run",
+        "--robot",
+        f"127.0.0.1:{port}",
+        "--headless",
+        "--seconds",
+        "2",
+        "--json",
+        "--data-dir",
+        str(data_dir),
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "Traceback" not in out.stderr
+    assert f"controller 127.0.0.1:{port} not reachable at start" in out.stderr
+    summary = json.loads(out.stdout)
+    assert summary["fault_kinds"].get("link") == 1  # one fault for the whole run
+    assert "robot link down" in (summary["stop_reason_at_end"] or "")
+    assert summary["goals_sent"] == 0
+
+
 def test_usage_errors_exit_2(tmp_path: Path) -> None:
     out = _flexfence("run", "--mode", "fast", cwd=tmp_path)
     assert out.returncode == 2
@@ -106,12 +135,30 @@ def test_ctrl_c_stops_the_robot_then_everything_and_prints_the_summary(
         text=True,
     )
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 240
         assert proc.stderr is not None
         for line in proc.stderr:  # wait until the data files are ready (the last one's note)
             if ("background" in line and "cam1" in line) or time.monotonic() > deadline:
                 break
-        time.sleep(3.0)  # the run starts and runs a little: frames, a goal
+        tasks = Path(f"/proc/{proc.pid}/task")
+
+        def realtime_threads() -> int:
+            """Threads under SCHED_FIFO (policy field of /proc/PID/task/TID/stat): the
+            simulated controller's, then the runtime's link and camera once it runs."""
+            n = 0
+            with contextlib.suppress(OSError):
+                for task in tasks.iterdir():
+                    with contextlib.suppress(OSError, IndexError):
+                        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+                        n += fields[38] == "1"  # field 41 of stat: the policy
+            return n
+
+        started = time.monotonic()
+        while realtime_threads() < 3 and time.monotonic() - started < 60.0:
+            time.sleep(0.1)
+        if realtime_threads() < 3:
+            time.sleep(8.0)  # no real-time scheduling here: give the start its time
+        time.sleep(2.0)  # let it run a little: frames, a goal
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
