@@ -129,6 +129,28 @@ def test_idle_connections_are_closed_after_the_idle_timeout() -> None:
         idle.close()
 
 
+def test_an_idle_stop_source_still_stops_and_the_controller_is_never_closed_idle() -> None:
+    with ControllerThread(robot=RobotConfig(watchdog_s=5.0), idle_timeout_s=0.3) as ctl:
+        controlling = RobotClient("127.0.0.1", ctl.port)
+        panel = RobotClient("127.0.0.1", ctl.port, control=False)
+        controlling.connect()
+        panel.connect()
+        try:
+            time.sleep(0.8)  # both idle past the timeout: the panel's connection is closed
+            t0 = time.perf_counter()
+            panel.stop()  # connects again at once and stops; the controller never saw it
+            assert time.perf_counter() - t0 < 1.0
+            assert ctl.controller.stop_holders == (panel.local_address,)
+            # The controlling connection was kept (its silence is the watchdog's to judge).
+            assert ctl.controller.controlling_peer == controlling.local_address
+            time.sleep(0.8)  # a stop holder is not closed for being idle either
+            assert panel.local_address in ctl.controller.stop_holders
+            assert len(ctl.controller._connections) == 2
+        finally:
+            controlling.close()
+            panel.close()
+
+
 def test_a_full_table_of_idle_connections_never_keeps_a_stop_source_out(
     make_controller: Callable[..., ControllerThread],
     make_client: Callable[..., RobotClient],

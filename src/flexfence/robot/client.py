@@ -169,6 +169,7 @@ class RobotClient:
         self._rtt_history = rtt_history
         self._rtts: dict[str, deque[float]] = {}
         self.last_error = ""
+        self._peer_closed = False  # the last call failed because the controller had closed
         #: Code of the controller's last error reply (e.g. ``ErrorCode.STOP_HELD``), or None.
         self.last_error_code: p.ErrorCode | None = None
         self.controller_cycle_s: float | None = None
@@ -333,12 +334,30 @@ class RobotClient:
     def call(
         self, commands: Sequence[p.Command], kind: str = "call", timeout_s: float | None = None
     ) -> dict[str, p.Value]:
-        """Send one request and wait for its reply; returns the values read by name."""
+        """Send one request and wait for its reply; returns the values read by name.
+
+        A stop or a read that finds the connection closed by the controller (an idle
+        connection is closed after a while, docs/protocol.md) connects again at once and
+        is sent once more, if ``reconnect`` is on: the controller closed it idle, so it
+        never saw the request. Other requests are not repeated.
+        """
+        request = tuple(commands)
+        timeout = self.call_timeout_s if timeout_s is None else timeout_s
         with self._lock:
             self._ensure_connected()
-            return self._call_locked(
-                tuple(commands), kind, self.call_timeout_s if timeout_s is None else timeout_s
-            )
+            self._peer_closed = False
+            try:
+                return self._call_locked(request, kind, timeout)
+            except DeviceError as exc:
+                repeatable = all(isinstance(c, p.Stop | p.ReadSymbol | p.Status) for c in request)
+                if not (self._peer_closed and self.reconnect and repeatable):
+                    raise
+                lost = exc
+            try:
+                self.connect()
+            except DeviceError:
+                raise lost from None  # not an idle close: the controller is gone
+            return self._call_locked(request, kind, timeout)
 
     def _call_locked(
         self, commands: tuple[p.Command, ...], kind: str, timeout_s: float
@@ -360,6 +379,7 @@ class RobotClient:
         except TimeoutError:
             raise self._link_down(f"no reply to {kind} within {timeout_s * 1000:.0f} ms") from None
         except OSError as exc:
+            self._peer_closed = isinstance(exc, ConnectionResetError | BrokenPipeError)
             raise self._link_down(f"{kind}: {exc.strerror or exc}") from None
         rtt = time.perf_counter() - t0
         self._rtts.setdefault(kind, deque(maxlen=self._rtt_history)).append(rtt)

@@ -19,9 +19,10 @@ thesis's controller, answers ``<RSVCMD>`` requests on TCP (``docs/protocol.md``)
   and the connection carries on;
 * no connection can starve another: each answers at most
   :data:`REQUESTS_PER_STEP` requests before the event loop serves the others and
-  the controller cycle; an idle connection is closed after ``idle_timeout_s``,
-  and a full connection table makes room for a newcomer by closing the
-  connection idle the longest (never the controlling one or a stop holder);
+  the controller cycle; an idle connection is closed after ``idle_timeout_s``
+  (not the controlling one, nor a stop holder), and a full connection table
+  makes room for a newcomer by closing the connection idle the longest (never
+  the controlling one or a stop holder);
 * it listens on a non-loopback address only with an allow-list that names
   non-loopback clients, and warns for entries wider than one host.
 
@@ -60,7 +61,8 @@ READ_BYTES = p.MAX_MESSAGE_BYTES
 """Bytes read from one connection in one step (a few frames' worth)."""
 
 IDLE_TIMEOUT_S = 10.0
-"""A connection that sends nothing for this long is closed."""
+"""A connection that sends nothing for this long is closed (not the controlling one, whose
+silence the watchdog judges, nor one whose stop holds)."""
 
 EVICTABLE_IDLE_S = 1.0
 """A full table closes the connection idle the longest if it is idle at least this long."""
@@ -446,6 +448,8 @@ class SimController:
                 data = await asyncio.wait_for(reader.read(READ_BYTES), timeout)
             except TimeoutError:
                 if not partial:
+                    if conn is self._controller or conn.peer in self._holds:
+                        continue  # the watchdog judges a silent controller; a holder stays
                     log.info("closing %s: idle for %.0f s", conn.peer, self.idle_timeout_s)
                     return
                 events = framer.expire()
