@@ -24,7 +24,7 @@ import numpy as np
 
 from flexfence.calibration.simulated import calibrate_simulated_cell
 from flexfence.clock import Clock, WallClock
-from flexfence.config import CellConfig
+from flexfence.config import CellConfig, RobotConfig
 from flexfence.errors import ConfigError, DataFileError, DeviceError
 from flexfence.frames import Frame
 from flexfence.geometry.calibration_file import CalibrationRecord
@@ -192,6 +192,19 @@ def parse_host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def fence_watchdog_s(robot: RobotConfig, frame_period_s: float) -> float:
+    """The controller's watchdog while the fence controls the robot: two of the fence's
+    frame periods less one controller cycle (the watchdog is checked once a cycle), so a
+    frozen fence is braked within two periods of its last request -- within what the
+    controller accepts (two of its cycles .. its own ``robot.watchdog_s``).
+
+    >>> round(fence_watchdog_s(RobotConfig(), 0.1), 3)
+    0.18
+    """
+    cycle_s = robot.loop_period_ms / 1000.0
+    return min(robot.watchdog_s, max(2.0 * cycle_s, 2.0 * frame_period_s - cycle_s))
+
+
 def warm_up(
     perception: Any,
     planner: Any,
@@ -301,11 +314,22 @@ class LiveRun:
             )
         self.cell.start()
         host, port = robot if robot is not None else ("127.0.0.1", self.cell.port)
-        self.client = RobotClient(host, port, control=True, clock=self.clock, reconnect=True)
+        # Read-only until start(): the fence takes control (and sets the controller's
+        # watchdog from its frame period) only when its link begins to poll, so the set-up
+        # below is no silence of a controlling client.
+        self.client = RobotClient(host, port, control=False, clock=self.clock, reconnect=True)
         try:
             self.client.connect()
         except DeviceError:
-            log.warning("controller %s:%d not reachable at start; the link retries", host, port)
+            log.warning(
+                "controller %s:%d not reachable at start; the robot stays stopped and the link "
+                "retries every %.1f s",
+                host,
+                port,
+                self.client.reconnect_interval_s,
+            )
+        #: The controller's watchdog while the fence controls the robot (fence_watchdog_s).
+        self.watchdog_s = fence_watchdog_s(config.robot, self.cell.camera.period_s)
         # The same builder as the lock-step evaluation's (runtime.builder).
         self.fence = build_fence(
             config,
@@ -352,7 +376,13 @@ class LiveRun:
         self.goals.update()
 
     def start(self) -> None:
+        """Take control of the robot (the controller's watchdog set to ``watchdog_s``) and
+        start the runtime; without a controller the link keeps retrying, robot stopped."""
         self.started_s = self.clock.now()
+        try:
+            self.client.take_control(self.watchdog_s)
+        except DeviceError as exc:
+            log.warning("taking control failed: %s; the link retries", exc)
         self.runtime.start()
         if self.plc is not None:
             self.plc.start()
