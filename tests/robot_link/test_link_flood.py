@@ -227,9 +227,11 @@ def test_the_controller_refuses_a_non_loopback_bind_without_waiting() -> None:
 
 def test_an_allow_list_entry_that_is_no_address_names_the_key() -> None:
     with pytest.raises(ConfigError, match=r"robot.allowed_clients: 'cell-pc' is not an IP"):
-        SimController(RobotConfig(allowed_clients=("cell-pc",)))
+        # The config refuses it too; a config built without validation meets the controller's
+        # own check.
+        SimController(RobotConfig().model_copy(update={"allowed_clients": ("cell-pc",)}))
     with pytest.raises(ConfigError, match=r"robot.monitor_clients: '10.0.0.300'"):
-        SimController(RobotConfig(monitor_clients=("10.0.0.300",)))
+        SimController(RobotConfig().model_copy(update={"monitor_clients": ("10.0.0.300",)}))
 
 
 # ------------------------------------------------------------------ the client-set watchdog

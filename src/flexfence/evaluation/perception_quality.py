@@ -41,7 +41,7 @@ def _scenario(clothing: str | None) -> Scenario:
                 "clothing": clothing,
                 "actions": [
                     {"type": "walk", "to_m": (1.6, 0.9), "speed_m_s": 1.0},
-                    {"type": "stand", "duration_s": 10_000.0},
+                    {"type": "stand", "duration_s": 3600.0},
                 ],
             }
         )

@@ -302,8 +302,12 @@ class PerceptionStage(Stage[FramePacket, ResultPacket]):
         )
         state = self.state_for(frame.timestamp)
         if self.link_check is not None and not self.link_check(frame.timestamp, now, state):
-            # Not perceived: the planner gets no result and no state, and stops.
-            return ResultPacket(None, None, item.times)
+            if getattr(self.perception, "robot_method", "model") == "model":
+                # Not perceived: the planner gets no result and no state, and stops.
+                return ResultPacket(None, None, item.times)
+            # The thesis method finds the robot in the image, without its state: the frame
+            # is perceived (and recorded); the planner, given no state, stops all the same.
+            state = None
         result: ResultView
         if frame.companions:
             if not isinstance(self.perception, FusingPerception):
