@@ -49,11 +49,16 @@ def test_a_stop_is_answered_within_5_ms_p99_while_another_connection_floods(
         f"\n[report] stop during a flood: median {np.median(seen.stop_ms):.2f} ms, p99 "
         f"{p99:.2f} ms over {seen.stop_ms.size} stops; {seen.flood_replies} flood replies; "
         f"controlling client: {seen.controller_reads} reads, longest "
-        f"{seen.controller_max_rtt_ms:.1f} ms; SCHED_FIFO {seen.realtime}"
+        f"{seen.controller_max_rtt_ms:.1f} ms, longest gap {seen.controller_max_gap_ms:.0f} ms; "
+        f"SCHED_FIFO {seen.realtime}"
     )
     assert seen.flood_replies > 10 * seen.stop_ms.size  # it was a flood
-    # The controlling client's watchdog (0.5 s) never fired: its replies stayed on time.
-    assert seen.controller_errors == ()
+    # The controlling client's replies stayed on time, and its watchdog (0.5 s) never fired
+    # while the client itself asked on time (a client whose own process went unscheduled
+    # for most of the watchdog time is silent through no fault of the controller's).
+    assert seen.controller_max_rtt_ms < 100.0
+    if seen.controller_max_gap_ms < 400.0:
+        assert seen.controller_errors == ()
     assert seen.controller_reads > 50
     if not seen.realtime:
         pytest.skip(

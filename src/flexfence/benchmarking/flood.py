@@ -45,6 +45,8 @@ class StopDuringFlood:
     controller_errors: ``ERROR`` values other than 0 the controlling client read.
     controller_reads: state reads of the controlling client.
     controller_max_rtt_ms: the longest round trip of its reads.
+    controller_max_gap_ms: the longest time between two of its requests (its own lateness,
+        e.g. its process not scheduled, plus a round trip).
     realtime: controller, controlling client and monitor all got ``SCHED_FIFO``.
     """
 
@@ -53,6 +55,7 @@ class StopDuringFlood:
     controller_errors: tuple[int, ...]
     controller_reads: int
     controller_max_rtt_ms: float
+    controller_max_gap_ms: float
     realtime: bool
 
 
@@ -131,7 +134,7 @@ def _control_process(
     port: int,
     done: Event,
     ready: Event,
-    results: Queue[tuple[int, list[int], bool, float]],
+    results: Queue[tuple[int, list[int], bool, float, float]],
     priority: int | None,
 ) -> None:
     """The controlling client: a state read every 20 ms, as the control loop does."""
@@ -144,7 +147,10 @@ def _control_process(
     reads = 0
     errors: list[int] = []
     next_s = time.monotonic()
+    last_s, gap_s = next_s, 0.0
     while not done.is_set():
+        now_s = time.monotonic()
+        gap_s, last_s = max(gap_s, now_s - last_s), now_s
         state = client.read_state()
         reads += 1
         if state.error_code:
@@ -153,7 +159,7 @@ def _control_process(
         time.sleep(max(0.0, next_s - time.monotonic()))
     rtt_ms = 1000.0 * max(client.rtt_samples_s("read_state"), default=0.0)
     client.close()
-    results.put((reads, errors[:20], realtime, rtt_ms))
+    results.put((reads, errors[:20], realtime, rtt_ms, 1000.0 * gap_s))
 
 
 def _monitor(
@@ -196,7 +202,7 @@ def stop_during_flood(
     ctx = mp.get_context("spawn")
     ports: Queue[int] = ctx.Queue()
     flood_results: Queue[int] = ctx.Queue()
-    control_results: Queue[tuple[int, list[int], bool, float]] = ctx.Queue()
+    control_results: Queue[tuple[int, list[int], bool, float, float]] = ctx.Queue()
     done = ctx.Event()
     control_ready, flood_ready = ctx.Event(), ctx.Event()
     robot = RobotConfig()  # the default watchdog (0.5 s): a flood must not trip it
@@ -227,7 +233,7 @@ def stop_during_flood(
             raise RuntimeError("the monitor's stops failed (its thread logged why)")
         stop_ms = seen["stop_ms"]
         done.set()
-        reads, errors, control_realtime, rtt_ms = control_results.get(timeout=30.0)
+        reads, errors, control_realtime, rtt_ms, gap_ms = control_results.get(timeout=30.0)
         replies = flood_results.get(timeout=30.0)
     finally:
         done.set()
@@ -238,7 +244,7 @@ def stop_during_flood(
         server.terminate()
         server.join(10.0)
     realtime = server_realtime and control_realtime and bool(seen["realtime"])
-    return StopDuringFlood(stop_ms, replies, tuple(errors), reads, rtt_ms, realtime)
+    return StopDuringFlood(stop_ms, replies, tuple(errors), reads, rtt_ms, gap_ms, realtime)
 
 
 def run() -> dict[str, float]:
